@@ -2,35 +2,53 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tensorflow_datasets as tfds
+from repo_scripts import load_script
 
 from prismatic.eval.metaworld.dataset import DATASET_CONFIG, DATASET_NAME, metaworld_transform
 from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS, from_env_action
 from prismatic.vla.datasets.rlds import reader
 from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS
 
-REPO = Path(__file__).resolve().parents[3]
 TASKS = ["reach-v3", "button-press-topdown-v3"]
+
+
+def _collect(out: Path, *flags: str) -> dict:
+    args = ["--out", str(out), "--tasks", ",".join(TASKS), "--episodes-per-task", "2", *flags]
+    return load_script("scripts/collect_metaworld.py").main(args)
+
+
+def _episodes(data_dir: Path) -> list[dict]:
+    builder = tfds.builder(DATASET_NAME, data_dir=str(data_dir))  # a fresh reader of the files on disk
+    return [{"task": ep["episode_metadata"]["task"].decode(), "steps": list(ep["steps"])}
+            for ep in tfds.as_numpy(builder.as_dataset(split="train", shuffle_files=False))]
 
 
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    spec = importlib.util.spec_from_file_location("collect_metaworld", REPO / "scripts" / "collect_metaworld.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
     out = tmp_path_factory.mktemp("metaworld_rlds")
-    stats = script.main(["--out", str(out), "--tasks", ",".join(TASKS), "--episodes-per-task", "2"])
+    stats = _collect(out, "--workers", "2")  # both tasks at once, in two processes
     assert [stats[t]["episodes"] for t in TASKS] == [2, 2]
     return out
 
 
+def test_one_worker_writes_the_same_dataset_as_two(data_dir: Path, tmp_path: Path) -> None:
+    _collect(tmp_path, "--workers", "1")
+    parallel, serial = _episodes(data_dir), _episodes(tmp_path)
+    assert [ep["task"] for ep in parallel] == [ep["task"] for ep in serial]  # tfds orders by key: same keys
+    for a, b in zip(parallel, serial):
+        assert len(a["steps"]) == len(b["steps"])
+        for sa, sb in zip(a["steps"], b["steps"]):
+            np.testing.assert_array_equal(sa["observation"]["image"], sb["observation"]["image"])
+            np.testing.assert_array_equal(sa["action"], sb["action"])
+
+
 def test_dataset_reads_back_with_the_rlds_layout(data_dir: Path) -> None:
-    builder = tfds.builder(DATASET_NAME, data_dir=str(data_dir))  # a fresh reader of the files on disk
+    builder = tfds.builder(DATASET_NAME, data_dir=str(data_dir))
     assert str(builder.info.version) == "1.0.0" and builder.info.splits["train"].num_examples == 4
     seen_tasks = []
     for episode in tfds.as_numpy(builder.as_dataset(split="train")):

@@ -12,10 +12,15 @@ added when an episode lacks them (``is_terminal`` / ``reward`` = 1 on the last s
 The *feature spec* is a nested dict of tfds feature connectors for one step (``tfds.features.Image``,
 ``tfds.features.Tensor``, ``tfds.features.Text``, or a numpy dtype for a scalar); :func:`infer_step_features`
 derives one from an example episode (uint8 ``[T, H, W, 3]`` arrays become PNG images).
+
+An image feature may also be given as a length-T list of already encoded PNG / JPEG ``bytes``
+(:func:`encode_png_frames`), which tfds stores as they are: a producer can then encode in its own worker processes
+instead of the single writer process, where TensorFlow's encoder costs about 7 ms per 128 px frame.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
 import tempfile
@@ -30,6 +35,18 @@ from prismatic.vla.datasets.rlds.tf_setup import tf  # noqa: F401  (hides GPUs b
 
 Episode = Mapping[str, Any]
 RLDS_STEP_FIELDS = ("is_first", "is_last", "is_terminal", "reward", "discount")
+
+
+def encode_png_frames(frames: np.ndarray, compress_level: int = 1) -> list[bytes]:
+    """uint8 frames ``[T, H, W, 3]`` -> T PNG files as ``bytes`` (lossless, so they decode to ``frames`` exactly)."""
+    from PIL import Image
+
+    out = []
+    for frame in np.asarray(frames):
+        buffer = io.BytesIO()
+        Image.fromarray(frame).save(buffer, format="PNG", compress_level=compress_level)
+        out.append(buffer.getvalue())
+    return out
 
 
 def _leaf_feature(value: Any, key: str, image_encoding: str) -> Any:
