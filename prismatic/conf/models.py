@@ -6,12 +6,17 @@ A model config names the architecture only; weights come from ``--pretrained_che
 from __future__ import annotations
 
 from dataclasses import dataclass, field, make_dataclass
+from typing import ClassVar
 
 from draccus import ChoiceRegistry
 
+from prismatic.conf.registry import NamedChoices
+
 
 @dataclass(frozen=True)
-class ModelConfig(ChoiceRegistry):
+class ModelConfig(NamedChoices, ChoiceRegistry):
+    choice_kind: ClassVar[str] = "model config"
+
     model_id: str
     vision_backbone_id: str
     llm_backbone_id: str
@@ -20,14 +25,6 @@ class ModelConfig(ChoiceRegistry):
     #: ``resize-naive`` (OpenVLA), ``letterbox`` (Prismatic's default) or ``resize-crop``
     image_resize_strategy: str
     llm_max_length: int = 2048
-
-    @classmethod
-    def named(cls, model_id: str) -> "ModelConfig":
-        """An instance of a registered config, with a clear error for an unknown id."""
-        known = cls.get_known_choices()
-        if model_id not in known:
-            raise ValueError(f"unknown model config {model_id!r}; registered: {sorted(known)}")
-        return known[model_id]()
 
 
 def register_model(model_id: str, **fields: object) -> type[ModelConfig]:

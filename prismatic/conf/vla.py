@@ -9,12 +9,17 @@ on the command line (``--vla.learning_rate 1e-4``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, make_dataclass
+from typing import ClassVar
 
 from draccus import ChoiceRegistry
 
+from prismatic.conf.registry import NamedChoices
+
 
 @dataclass(frozen=True)
-class VLAConfig(ChoiceRegistry):
+class VLAConfig(NamedChoices, ChoiceRegistry):
+    choice_kind: ClassVar[str] = "VLA experiment"
+
     vla_id: str = "prism-dinosiglip-224px+mx-oxe-magic-soup-plus"
     #: a registered model config (prismatic.conf.models); weights from --pretrained_checkpoint when given
     base_vlm: str = "prism-dinosiglip-224px+7b"
@@ -51,13 +56,6 @@ class VLAConfig(ChoiceRegistry):
     enable_gradient_checkpointing: bool = True
     enable_mixed_precision_training: bool = True
     reduce_in_full_precision: bool = True
-
-    @classmethod
-    def named(cls, vla_id: str) -> "VLAConfig":
-        known = cls.get_known_choices()
-        if vla_id not in known:
-            raise ValueError(f"unknown VLA experiment {vla_id!r}; registered: {sorted(known)}")
-        return known[vla_id]()
 
 
 def register_vla(vla_id: str, parent: str | None = None, **overrides: object) -> type[VLAConfig]:
@@ -102,4 +100,4 @@ register_vla("tiny+lora-tiny-bridge", parent="tiny+mx-tiny-bridge", stage="lora"
 # The quick start's Meta-World experiment (vla_scripts/quickstart.py): the tiny fused model on 4-D actions,
 # sized to train to good closed-loop success on 2 CPU cores in about 20 minutes.
 register_vla("tiny+mx-metaworld", parent="tiny+mx-tiny-bridge", data_mix="metaworld_mt", global_batch_size=32,
-             per_device_batch_size=32, learning_rate=1e-3, shuffle_buffer_size=20_000, max_steps=3000)
+             per_device_batch_size=32, learning_rate=1e-3, shuffle_buffer_size=20_000, max_steps=2500)

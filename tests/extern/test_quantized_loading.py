@@ -3,13 +3,10 @@ acts (single and batched, fast path = ``generate``), and the server's loader rep
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
+from repo_scripts import load_script
 from tiny_models import random_image
 
 from prismatic.extern.hf.checkpoint import load_checkpoint, quantization_kwargs
@@ -18,7 +15,6 @@ from prismatic.serving.policy import model_precision
 
 bnb = pytest.importorskip("bitsandbytes")
 
-ROOT = Path(__file__).resolve().parents[2]
 IMAGES = [random_image(np.random.default_rng(seed), 96) for seed in range(2)]
 PROMPTS = [vla_prompt(text) for text in ("pick up the cup", "open the drawer")]
 QUANT = {"int8": {"load_in_8bit": True}, "int4": {"load_in_4bit": True}}
@@ -58,10 +54,7 @@ def test_quantized_model_acts(quantized):
 
 
 def test_deploy_loader_quantizes(tiny_vla_dir):
-    spec = importlib.util.spec_from_file_location("openvla_deploy_for_quant", ROOT / "vla_scripts" / "deploy.py")
-    deploy = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = deploy  # dataclasses resolve string annotations through sys.modules
-    spec.loader.exec_module(deploy)
+    deploy = load_script("vla_scripts/deploy.py", "openvla_deploy_script")
     cfg = deploy.parse_config(["--openvla_path", str(tiny_vla_dir), "--load_in_4bit", "--device", "cpu",
                                  "--warmup", "false"])
     assert cfg.load_in_4bit and not cfg.load_in_8bit

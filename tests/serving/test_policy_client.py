@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 import threading
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 import requests
 import uvicorn
+from repo_scripts import free_port, load_script
 from tiny_models import random_image
 
 from prismatic.models.backbones.llm.prompting import vla_prompt
@@ -28,19 +28,7 @@ INSTRUCTION = "stack the blocks"
 
 
 def load_deploy_module():
-    spec = importlib.util.spec_from_file_location("openvla_deploy_script", ROOT / "vla_scripts" / "deploy.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve string annotations through sys.modules
-    spec.loader.exec_module(module)
-    return module
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+    return load_script("vla_scripts/deploy.py", "openvla_deploy_script")
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +17,7 @@ import json_numpy
 import numpy as np
 import pytest
 import requests
+from repo_scripts import free_port
 from tiny_models import make_tiny_vla, random_image, tiny_norm_stats
 
 from prismatic.models.backbones.llm.prompting import vla_prompt
@@ -32,12 +32,6 @@ MAX_BODY = 1_000_000
 MAX_SIDE = 400
 STARTUP_TIMEOUT_S = 120.0
 REQUEST_TIMEOUT_S = 30.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def wait_for_health(url: str, proc: subprocess.Popen | None, log: Path | None, timeout_s: float) -> None:

@@ -17,22 +17,15 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "vla_scripts"))
 from train import TrainConfig, train  # noqa: E402
 
+from repo_scripts import free_port, load_script  # noqa: E402
+
 from prismatic.conf.vla import VLAConfig  # noqa: E402
-
-
-def load_script(name: str):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
 def bridge_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bridge")
-    load_script("make_tiny_rlds").write_tiny_datasets(out, episodes=6, steps=8, size=64, seed=0)
+    load_script("scripts/make_tiny_rlds.py").write_tiny_datasets(out, episodes=6, steps=8, size=64, seed=0)
     return out
 
 
@@ -78,7 +71,7 @@ def test_resume_continues_exactly(bridge_dir, tmp_path) -> None:
 
 def test_memorizes_a_tiny_dataset(tmp_path) -> None:
     data = tmp_path / "one"
-    load_script("make_tiny_rlds").write_tiny_datasets(data, episodes=2, steps=6, size=64, seed=3)
+    load_script("scripts/make_tiny_rlds.py").write_tiny_datasets(data, episodes=2, steps=6, size=64, seed=3)
     cfg = tiny_cfg(data, tmp_path, "memorize", max_steps=400, learning_rate=3e-3, target_action_accuracy=0.95,
                    accuracy_window=5)
     rows = metrics(train(cfg))
@@ -100,7 +93,7 @@ def test_config_errors(bridge_dir, tmp_path) -> None:
 
 @pytest.mark.parametrize("vla_type", ["tiny+mx-tiny-bridge", "tiny+lora-tiny-bridge"])
 def test_torchrun_two_cpu_ranks(vla_type: str, bridge_dir, tmp_path) -> None:
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port", str(_free_port()),
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port", str(free_port()),
            str(ROOT / "vla_scripts/train.py"), "--vla.type", vla_type, "--vla.per_device_batch_size", "4",
            "--vla.max_steps", "3", "--save_interval", "2", "--data_root_dir", str(bridge_dir), "--run_root_dir",
            str(tmp_path), "--run_id", "ddp", "--wandb", "false", "--data_threads", "1"]
@@ -114,11 +107,3 @@ def test_torchrun_two_cpu_ranks(vla_type: str, bridge_dir, tmp_path) -> None:
 
     model, _ = load_checkpoint(run_dir / "hf")  # LoRA merged into plain weights
     assert not any("lora" in n for n, _ in model.named_parameters())
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

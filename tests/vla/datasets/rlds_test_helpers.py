@@ -2,29 +2,20 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import zlib
-from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
+import repo_scripts
+from repo_scripts import REPO  # noqa: F401  (re-exported for the data tests)
 
-REPO = Path(__file__).resolve().parents[3]
 MIX_EPISODES, MIX_STEPS, MIX_SIZE = 12, 6, 32
 
 
 def load_script(name: str) -> ModuleType:
     """Import ``scripts/<name>.py`` as a module (scripts/ is not a package)."""
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    return repo_scripts.load_script(f"scripts/{name}.py")
 
 
 def mix_episode(name: str, episode: int, steps: int = MIX_STEPS, size: int = MIX_SIZE) -> dict[str, Any]:
