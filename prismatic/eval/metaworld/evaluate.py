@@ -97,8 +97,9 @@ def evaluate(
     """Run ``episodes_per_task`` held-out-goal episodes of each task; return (and optionally save) the results.
 
     ``max_steps`` caps every episode (default: the task's entry in :data:`~.env.DEFAULT_MAX_STEPS`). With
-    ``video_dir``, the first ``videos_per_task`` episodes of each task are saved as
-    ``{task}_ep{index}_{success|failure}.gif``. Results::
+    ``video_dir``, the first ``videos_per_task`` successes *and* the first ``videos_per_task`` failures to finish
+    of each task are saved as ``{task}_ep{index}_{success|failure}.gif``, so a video shows what goes wrong as
+    well as what works. Results::
 
         {"tasks": {task: {"success_rate", "stderr", "episodes", "successes", "mean_episode_length",
                           "max_steps", "instruction", "videos", "per_episode": [{"goal_index", "success",
@@ -112,6 +113,7 @@ def evaluate(
     queue = deque((task, i) for task in tasks for i in range(episodes_per_task))
     outcomes: dict[str, list[dict[str, Any]]] = {task: [] for task in tasks}
     videos: dict[str, list[str]] = {task: [] for task in tasks}
+    saved = {task: {"success": 0, "failure": 0} for task in tasks}
     limits: dict[str, int] = {}
     n_slots = max(1, min(n_parallel_envs, len(queue)))
     envs: list[Optional[MetaWorldEnv]] = [None] * n_slots
@@ -134,7 +136,7 @@ def evaluate(
             )
             limits[task] = env.max_steps
         obs = env.reset(goal_index=index)
-        record = video_dir is not None and index < videos_per_task
+        record = video_dir is not None and min(saved[task].values()) < videos_per_task
         running[slot] = _Episode(task, index, obs, [obs["image"]] if record else None)
 
     def finish(episode: _Episode, success: bool) -> None:
@@ -142,8 +144,10 @@ def evaluate(
             {"goal_index": episode.index, "success": success, "length": episode.length,
              "return": float(np.sum(episode.rewards))}
         )
-        if episode.frames is not None:
-            name = f"{episode.task}_ep{episode.index:02d}_{'success' if success else 'failure'}.gif"
+        outcome = "success" if success else "failure"
+        if episode.frames is not None and saved[episode.task][outcome] < videos_per_task:
+            saved[episode.task][outcome] += 1
+            name = f"{episode.task}_ep{episode.index:02d}_{outcome}.gif"
             videos[episode.task].append(str(write_gif(episode.frames, Path(video_dir) / name)))
         bar.update()
         bar.set_postfix_str(f"{episode.task} {sum(o['success'] for o in outcomes[episode.task])}/"

@@ -33,13 +33,15 @@ def test_expert_succeeds_and_random_fails_with_videos_and_json(tmp_path: Path) -
     assert reach["success_rate"] == 1.0 and reach["episodes"] == 2 and expert["mean_success_rate"] == 1.0
     assert sorted(o["goal_index"] for o in reach["per_episode"]) == [0, 1]  # distinct held-out goals
     assert 0 < reach["mean_episode_length"] < reach["max_steps"]
-    gif = Path(reach["videos"][0])
-    assert gif.name == "reach-v3_ep00_success.gif" and Image.open(gif).n_frames > 10
+    (gif,) = map(Path, reach["videos"])  # the first success to finish; there is no failure to show
+    assert gif.name in {"reach-v3_ep00_success.gif", "reach-v3_ep01_success.gif"} and Image.open(gif).n_frames > 10
     assert json.loads((tmp_path / "expert.json").read_text())["tasks"]["reach-v3"]["successes"] == 2
 
     random = evaluate(RandomPolicy(seed=0), ["reach-v3"], episodes_per_task=2, max_steps=15, n_parallel_envs=1,
-                      progress=False)
+                      video_dir=tmp_path / "random_videos", progress=False)
     assert random["tasks"]["reach-v3"]["success_rate"] == 0.0
+    (gif,) = map(Path, random["tasks"]["reach-v3"]["videos"])  # one failure, the first
+    assert gif.name == "reach-v3_ep00_failure.gif" and Image.open(gif).n_frames > 10
     assert random["tasks"]["reach-v3"]["mean_episode_length"] == 15
 
     table = format_results_table({"expert": expert, "random": random})
