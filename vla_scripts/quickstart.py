@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_TASKS = ["reach-v3", "button-press-topdown-v3", "drawer-open-v3"]
+DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
 VLA_TYPE = "tiny+mx-metaworld"
 DATASET_MODULE = "prismatic.eval.metaworld.dataset"
 UNNORM_KEY = "metaworld_mt"
@@ -113,6 +113,9 @@ def start_server(checkpoint: Path) -> tuple[subprocess.Popen, str]:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     os.environ.setdefault("WANDB_MODE", "disabled")
+    # TensorFlow's start-up notices and tf.data's "element sat unconsumed" warnings (the prefetch buffer is full
+    # because the model step is the bottleneck, as it should be) would bury the progress bars; errors still show
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     out = args.out.resolve()
     tasks = [t for t in args.tasks.split(",") if t]
     from prismatic.eval.metaworld.env import ensure_headless_gl

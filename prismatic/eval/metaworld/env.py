@@ -77,7 +77,7 @@ TASK_INSTRUCTIONS: dict[str, str] = {
 
 #: Step limit of an episode per task: about 1.5x the scripted expert's longest successful episode on 20 held-out
 #: goals (reach 65, push 73, pick-place 61, button-press-topdown 75, drawer-open 92, door-open 90 steps; door-open
-#: took 119 on a goal of another seed). Failed episodes run to the limit, so it bounds the cost of evaluating a
+#: took 119 on a goal of another seed; window-open 90 on 6 goals). Failed episodes run to the limit, so it bounds the cost of evaluating a
 #: weak policy.
 DEFAULT_MAX_STEPS: dict[str, int] = {
     "reach-v3": 100,
@@ -86,6 +86,7 @@ DEFAULT_MAX_STEPS: dict[str, int] = {
     "button-press-topdown-v3": 115,
     "drawer-open-v3": 140,
     "door-open-v3": 140,
+    "window-open-v3": 135,
 }
 FALLBACK_MAX_STEPS = 150
 MAX_PATH_LENGTH = 500  # Meta-World refuses to step an episode past this
