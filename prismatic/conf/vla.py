@@ -98,6 +98,8 @@ register_vla("tiny+mx-tiny-bridge", data_mix="bridge", **_TINY)
 register_vla("tiny+lora-tiny-bridge", parent="tiny+mx-tiny-bridge", stage="lora", lora_rank=8, learning_rate=3e-3)
 
 # The quick start's Meta-World experiment (vla_scripts/quickstart.py): the tiny fused model on 4-D actions,
-# sized to train to good closed-loop success on 2 CPU cores in about 20 minutes.
+# sized to train to good closed-loop success on 2 CPU cores in about 22 minutes. Unlike the paper's 7B run it
+# decays the learning rate: at a constant 1e-3 the mean success was 67-75 %, with the decay 95 % (docs/results.md).
 register_vla("tiny+mx-metaworld", parent="tiny+mx-tiny-bridge", data_mix="metaworld_mt", global_batch_size=32,
-             per_device_batch_size=32, learning_rate=1e-3, shuffle_buffer_size=20_000, max_steps=2500)
+             per_device_batch_size=32, learning_rate=1e-3, lr_schedule="linear-warmup+cosine-decay", warmup_steps=100,
+             shuffle_buffer_size=20_000, max_steps=2500)
