@@ -1,6 +1,6 @@
 """OpenVLA on Prismatic VLMs. Importing the package registers its HF classes with transformers' Auto classes."""
 
-from prismatic.extern.hf.registration import register_auto_classes
+from prismatic.models.registration import register_auto_classes
 
 register_auto_classes()
 

@@ -71,7 +71,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     import torch
 
     torch.set_num_threads(args.torch_threads)
-    from prismatic.extern.hf.processing_prismatic import PrismaticImageProcessor
+    from prismatic.models.processing_prismatic import PrismaticImageProcessor
     from prismatic.models.backbones.llm.llama2 import TINY_TOKENIZER_DIR, load_tokenizer
     from prismatic.vla.action_tokenizer import ActionTokenizer
     from prismatic.vla.datasets.datasets import PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset

@@ -103,7 +103,7 @@ def bench_norm_stats(action_dim: int = 7) -> dict[str, Any]:
 def build_checkpoint(model_id: str, out_dir: Path, device: torch.device, seed: int) -> Path:
     """A random-weight model of config ``model_id`` saved in the released layout (bf16 weights on a GPU)."""
     from prismatic.conf.models import ModelConfig
-    from prismatic.extern.hf.checkpoint import save_checkpoint
+    from prismatic.models.checkpoint import save_checkpoint
     from prismatic.models.backbones.llm.llama2 import get_llm_spec
     from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
 
@@ -147,7 +147,7 @@ def free_memory(device: torch.device) -> None:
 
 
 def load_variant(path: Path, precision: str, device: torch.device) -> Any:
-    from prismatic.extern.hf.checkpoint import load_checkpoint
+    from prismatic.models.checkpoint import load_checkpoint
 
     compute = torch.bfloat16 if device.type == "cuda" else torch.float32
     if precision in UNQUANTIZED:
@@ -303,7 +303,7 @@ def main(argv: Optional[list[str]] = None) -> list[Result]:
         start = time.perf_counter()
         path = build_checkpoint(args.model, Path(tmp), device, args.seed)
         print(f"# random-weight checkpoint written in {time.perf_counter() - start:.1f} s")
-        from prismatic.extern.hf.configuration_prismatic import OpenVLAConfig
+        from prismatic.models.configuration_prismatic import OpenVLAConfig
 
         agree_inputs = make_inputs(OpenVLAConfig.from_pretrained(path), args.agree_inputs, args.prompt_len, args.seed)
         reference_tokens = None

@@ -22,7 +22,7 @@ def tiny_vla():
 @pytest.fixture(scope="session")
 def tiny_vla_dir(tmp_path_factory, tiny_vla) -> Path:
     """A tiny checkpoint directory in the released layout (sharded safetensors)."""
-    from prismatic.extern.hf.checkpoint import save_checkpoint
+    from prismatic.models.checkpoint import save_checkpoint
 
     model, processor = tiny_vla
     return save_checkpoint(model, processor, tmp_path_factory.mktemp("ckpt") / "tiny-openvla", max_shard_size="1MB")

@@ -73,7 +73,7 @@ def resolve_dtype(name: str, device: str) -> Any:
 
 def load_policy(cfg: DeployConfig) -> Any:
     """Load the checkpoint (optionally quantized) and wrap it in a thread-safe :class:`Policy`."""
-    from prismatic.extern.hf.checkpoint import load_checkpoint
+    from prismatic.models.checkpoint import load_checkpoint
     from prismatic.serving.policy import Policy
 
     if cfg.load_in_8bit and cfg.load_in_4bit:

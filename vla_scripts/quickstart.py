@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> dict:
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
     from prismatic.eval.metaworld.experts import ExpertPolicy, RandomPolicy
     from prismatic.eval.policies import InProcessPolicy, RemotePolicy
-    from prismatic.extern.hf.checkpoint import load_checkpoint
+    from prismatic.models.checkpoint import load_checkpoint
 
     server = None
     if args.serve and not args.policy_url:

@@ -8,9 +8,9 @@ from typing import Any
 import torch
 
 from prismatic.conf.models import ModelConfig
-from prismatic.extern.hf.configuration_prismatic import OpenVLAConfig
-from prismatic.extern.hf.modeling_prismatic import OpenVLAForActionPrediction
-from prismatic.extern.hf.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
+from prismatic.models.configuration_prismatic import OpenVLAConfig
+from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
+from prismatic.models.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
 from prismatic.models.backbones.llm.llama2 import get_llm_spec, llm_text_config, load_tokenizer, padded_vocab_size
 
 LLAMA_SPACE_TOKEN_ID = 29871

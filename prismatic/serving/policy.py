@@ -19,7 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 from prismatic.vla.datasets.image_ops import DEFAULT_CROP_AREA, center_crop
 
 logger = logging.getLogger(__name__)

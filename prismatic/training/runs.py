@@ -13,9 +13,9 @@ import torch
 
 from prismatic.conf.models import ModelConfig
 from prismatic.conf.vla import VLAConfig
-from prismatic.extern.hf.checkpoint import load_checkpoint, save_checkpoint
-from prismatic.extern.hf.modeling_prismatic import OpenVLAForActionPrediction
-from prismatic.extern.hf.processing_prismatic import PrismaticProcessor
+from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
+from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
+from prismatic.models.processing_prismatic import PrismaticProcessor
 from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
 from prismatic.training.checkpointing import CheckpointManager
 from prismatic.training.stages import LoRAConfig, apply_stage

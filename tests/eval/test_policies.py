@@ -2,7 +2,7 @@ import numpy as np
 from tiny_models import make_tiny_vla, random_image, tiny_norm_stats
 
 from prismatic.eval.policies import InProcessPolicy
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 
 
 def test_in_process_policy_is_batched_predict_action(rng) -> None:

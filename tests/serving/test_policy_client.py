@@ -17,7 +17,7 @@ import uvicorn
 from repo_scripts import free_port, load_script
 from tiny_models import random_image
 
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 from prismatic.serving import PolicyClient, PolicyServerError
 from prismatic.serving import client as client_module
 

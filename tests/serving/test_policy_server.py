@@ -20,7 +20,7 @@ import requests
 from repo_scripts import free_port
 from tiny_models import make_tiny_vla, random_image, tiny_norm_stats
 
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 from prismatic.serving import PolicyClient
 from prismatic.serving.app import parse_act_request, ApiError
 from prismatic.serving.policy import Policy, check_image

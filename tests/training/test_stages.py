@@ -2,7 +2,7 @@ import pytest
 import torch
 from tiny_models import make_tiny_vla, random_image
 
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 from prismatic.training.optim import build_optimizer
 from prismatic.training.stages import LoRAConfig, apply_stage, count_parameters
 

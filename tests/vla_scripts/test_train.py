@@ -40,8 +40,8 @@ def metrics(run_dir: Path) -> list[dict]:
 
 
 def test_loss_falls_and_the_export_loads_and_acts(bridge_dir, tmp_path, rng) -> None:
-    from prismatic.extern.hf.checkpoint import load_checkpoint
-    from prismatic.models.backbones.llm.prompting import vla_prompt
+    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.vla.prompting import vla_prompt
 
     cfg = dataclasses.replace(tiny_cfg(bridge_dir, tmp_path, "falls", max_steps=24), export_at_end=True)
     run_dir = train(cfg)
@@ -103,7 +103,7 @@ def test_torchrun_two_cpu_ranks(vla_type: str, bridge_dir, tmp_path) -> None:
     rows = metrics(run_dir)
     assert [r["step"] for r in rows] == [1, 2, 3] and all(np.isfinite(r["loss"]) for r in rows)
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["step-0000002", "step-0000003"]
-    from prismatic.extern.hf.checkpoint import load_checkpoint
+    from prismatic.models.checkpoint import load_checkpoint
 
     model, _ = load_checkpoint(run_dir / "hf")  # LoRA merged into plain weights
     assert not any("lora" in n for n, _ in model.named_parameters())

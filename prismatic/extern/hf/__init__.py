@@ -1,13 +1,16 @@
-"""HF-format OpenVLA classes, registered with transformers' Auto classes (no remote code needed)."""
+"""The import path of the released OpenVLA code (``prismatic.extern.hf``), kept so that code written against the
+release and its forks runs unchanged. The model itself lives in :mod:`prismatic.models`; these modules only
+re-export it."""
 
-from prismatic.extern.hf.configuration_prismatic import OpenVLAConfig, PrismaticConfig
-from prismatic.extern.hf.modeling_prismatic import (
+from prismatic.models import (
+    OpenVLAConfig,
     OpenVLAForActionPrediction,
+    PrismaticConfig,
     PrismaticForConditionalGeneration,
+    PrismaticImageProcessor,
     PrismaticPreTrainedModel,
+    PrismaticProcessor,
 )
-from prismatic.extern.hf.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
-from prismatic.extern.hf.registration import register_auto_classes
 
 __all__ = [
     "OpenVLAConfig",
@@ -17,5 +20,4 @@ __all__ = [
     "PrismaticImageProcessor",
     "PrismaticPreTrainedModel",
     "PrismaticProcessor",
-    "register_auto_classes",
 ]

@@ -26,7 +26,7 @@ from PIL import Image
 from torch.nn.utils.rnn import pad_sequence
 from torch.utils.data import IterableDataset
 
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 from prismatic.vla.action_tokenizer import ActionTokenizer
 
 _log = logging.getLogger(__name__)

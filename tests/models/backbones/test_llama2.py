@@ -7,7 +7,7 @@ from prismatic.models.backbones.llm.llama2 import (
     load_tokenizer,
     padded_vocab_size,
 )
-from prismatic.models.backbones.llm.prompting import PurePromptBuilder, VicunaV01PromptBuilder, vla_prompt
+from prismatic.vla.prompting import PurePromptBuilder, VicunaV01PromptBuilder, vla_prompt
 
 
 def test_llama2_7b_config_written_in_code() -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.vla.prompting import vla_prompt
 from prismatic.vla.action_tokenizer import ActionTokenizer
 from prismatic.vla.datasets.datasets import (
     IGNORE_INDEX,

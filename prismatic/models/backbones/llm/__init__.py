@@ -1,8 +1,1 @@
-from prismatic.models.backbones.llm.prompting import (
-    PROMPT_BUILDERS,
-    PromptBuilder,
-    PurePromptBuilder,
-    VicunaV01PromptBuilder,
-    vla_prompt,
-    vla_question,
-)
+"""LLM backbones: the Llama-2 family and its tiny CPU variant (``llama2``)."""

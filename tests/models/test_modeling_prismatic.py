@@ -3,8 +3,8 @@ import pytest
 import torch
 from tiny_models import make_tiny_vla, random_image, tiny_norm_stats
 
-from prismatic.extern.hf.modeling_prismatic import IGNORE_INDEX, splice_patches
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.models.modeling_prismatic import IGNORE_INDEX, splice_patches
+from prismatic.vla.prompting import vla_prompt
 from prismatic.vla.normalization import unnormalize_actions
 
 INSTRUCTIONS = ["open the drawer", "press the red button from the top", "push the puck to the goal"]

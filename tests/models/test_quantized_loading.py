@@ -9,8 +9,8 @@ import torch
 from repo_scripts import load_script
 from tiny_models import random_image
 
-from prismatic.extern.hf.checkpoint import load_checkpoint, quantization_kwargs
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.models.checkpoint import load_checkpoint, quantization_kwargs
+from prismatic.vla.prompting import vla_prompt
 from prismatic.serving.policy import model_precision
 
 bnb = pytest.importorskip("bitsandbytes")

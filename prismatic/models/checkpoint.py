@@ -16,8 +16,8 @@ from typing import Any
 
 import torch
 
-from prismatic.extern.hf.modeling_prismatic import OpenVLAForActionPrediction
-from prismatic.extern.hf.processing_prismatic import PrismaticProcessor
+from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
+from prismatic.models.processing_prismatic import PrismaticProcessor
 
 REQUIRED_FILES = ("config.json", "preprocessor_config.json", "tokenizer_config.json")
 STATISTICS_FILE = "dataset_statistics.json"
@@ -144,7 +144,7 @@ def quantization_kwargs(
 
 def _cpu_4bit_skip_modules(path: str | os.PathLike) -> list[str]:
     """Names of the modules to keep unquantized in CPU 4-bit: the LM head and linears with odd ``in_features``."""
-    from prismatic.extern.hf.configuration_prismatic import OpenVLAConfig
+    from prismatic.models.configuration_prismatic import OpenVLAConfig
 
     config = OpenVLAConfig.from_pretrained(path)
     with torch.device("meta"):

@@ -10,9 +10,9 @@ from __future__ import annotations
 import transformers
 from transformers import AutoConfig, AutoImageProcessor, AutoModelForCausalLM, AutoModelForImageTextToText, AutoProcessor
 
-from prismatic.extern.hf.configuration_prismatic import OpenVLAConfig, PrismaticConfig
-from prismatic.extern.hf.modeling_prismatic import OpenVLAForActionPrediction, PrismaticForConditionalGeneration
-from prismatic.extern.hf.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
+from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
+from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction, PrismaticForConditionalGeneration
+from prismatic.models.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
 
 _registered = False
 

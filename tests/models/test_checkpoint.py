@@ -6,9 +6,9 @@ import pytest
 import torch
 from tiny_models import random_image
 
-from prismatic.extern.hf import OpenVLAConfig, OpenVLAForActionPrediction
-from prismatic.extern.hf.checkpoint import check_checkpoint_dir, load_checkpoint, save_checkpoint
-from prismatic.models.backbones.llm.prompting import vla_prompt
+from prismatic.models import OpenVLAConfig, OpenVLAForActionPrediction
+from prismatic.models.checkpoint import check_checkpoint_dir, load_checkpoint, save_checkpoint
+from prismatic.vla.prompting import vla_prompt
 
 RELEASED_FILES = {"config.json", "model.safetensors.index.json", "preprocessor_config.json", "processor_config.json",
                   "tokenizer.model", "tokenizer.json", "tokenizer_config.json", "special_tokens_map.json",

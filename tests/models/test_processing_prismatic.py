@@ -5,7 +5,7 @@ import pytest
 import torch
 from PIL import Image
 
-from prismatic.extern.hf.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
+from prismatic.models.processing_prismatic import PrismaticImageProcessor, PrismaticProcessor
 from prismatic.models.backbones.llm.llama2 import TINY_TOKENIZER_DIR, load_tokenizer
 
 DINO = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225])

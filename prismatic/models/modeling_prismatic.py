@@ -1,0 +1,369 @@
+"""The Prismatic VLM and OpenVLA as HF ``PreTrainedModel`` classes: the one implementation used for training,
+checkpoints in the released layout, and inference.
+
+Sequence layout (SPEC §1): ``[BOS] + [projected patches] + [rest of the tokens]``. Patches are spliced in after the
+first *attended* token of each row, which is index 0 for right-padded training batches (as in the release) and
+after the left padding for batched generation, so a row's sequence, positions and result do not depend on what
+else is in the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+from transformers import AutoModelForCausalLM, GenerationMixin, PreTrainedModel
+from transformers import initialization as init
+from transformers.cache_utils import Cache, StaticCache
+from transformers.modeling_outputs import ModelOutput
+
+from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
+from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
+from prismatic.models.projectors import build_projector
+from prismatic.vla.action_tokenizer import ActionTokenizer
+from prismatic.vla.normalization import resolve_unnorm_key, unnormalize_actions
+
+IGNORE_INDEX = -100
+
+
+@dataclass
+class PrismaticCausalLMOutputWithPast(ModelOutput):
+    """The LLM's output plus the projected patch features; ``attention_mask`` is the multimodal one."""
+
+    loss: torch.FloatTensor | None = None
+    logits: torch.FloatTensor | None = None
+    cache: Cache | None = None
+    hidden_states: tuple[torch.FloatTensor, ...] | None = None
+    attentions: tuple[torch.FloatTensor, ...] | None = None
+    projector_features: torch.FloatTensor | None = None
+    labels: torch.LongTensor | None = None
+    attention_mask: torch.LongTensor | None = None
+
+
+def splice_patches(text: torch.Tensor, patches: torch.Tensor, insert_after: torch.Tensor) -> torch.Tensor:
+    """Insert ``patches`` [B, P, ...] into ``text`` [B, L, ...] after position ``insert_after[b]`` of each row."""
+    batch, length = text.shape[:2]
+    n_patches = patches.shape[1]
+    j = torch.arange(length + n_patches, device=text.device).unsqueeze(0)
+    k = insert_after.unsqueeze(1)
+    is_patch = (j > k) & (j <= k + n_patches)
+    text_idx = torch.where(j <= k, j, j - n_patches).clamp(0, length - 1)
+    patch_idx = (j - k - 1).clamp(0, n_patches - 1)
+    extra = text.shape[2:]
+    gather = lambda src, idx: torch.gather(src, 1, idx.view(batch, -1, *([1] * len(extra))).expand(-1, -1, *extra))
+    picked_text, picked_patches = gather(text, text_idx), gather(patches, patch_idx)
+    return torch.where(is_patch.view(batch, -1, *([1] * len(extra))), picked_patches, picked_text)
+
+
+def first_attended_index(attention_mask: torch.Tensor | None, batch: int, device: torch.device) -> torch.Tensor:
+    """Where BOS sits in each row: after any left padding."""
+    if attention_mask is None:
+        return torch.zeros(batch, dtype=torch.long, device=device)
+    return attention_mask.long().argmax(dim=1)
+
+
+class PrismaticPreTrainedModel(PreTrainedModel):
+    config_class = PrismaticConfig
+    config: PrismaticConfig
+    base_model_prefix = "model"
+    main_input_name = "input_ids"
+    input_modalities = ("image", "text")
+    supports_gradient_checkpointing = True
+    _no_split_modules = ["Block", "LlamaDecoderLayer"]
+    _skip_keys_device_placement = "cache"
+    _supports_sdpa = True
+    _supports_flash_attn = True
+    _supports_flex_attn = True
+
+    def _init_weights(self, module: nn.Module) -> None:
+        std = getattr(self.config.text_config, "initializer_range", 0.02)
+        if isinstance(module, LayerScale):
+            init.constant_(module.scale_factor, module.init_value)
+        elif hasattr(module, "pos_embed") and hasattr(module, "patch_embed"):  # a timm VisionTransformer
+            for name in ("pos_embed", "cls_token", "reg_token"):
+                if getattr(module, name, None) is not None:
+                    init.trunc_normal_(getattr(module, name), std=std)
+        elif hasattr(module, "latent") and hasattr(module, "kv"):  # timm's attention-pool (MAP) head
+            init.trunc_normal_(module.latent, std=module.latent_dim ** -0.5)
+        else:
+            super()._init_weights(module)
+
+
+class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixin):
+    """Vision backbone(s) -> projector -> Llama, with KV-cached generation."""
+
+    def __init__(self, config: PrismaticConfig) -> None:
+        super().__init__(config)
+        self.vision_backbone = PrismaticVisionBackbone(
+            config.timm_model_ids, config.image_sizes, config.timm_model_kwargs, config.timm_override_act_layers
+        )
+        self.projector = build_projector(config.arch_specifier, self.vision_backbone.embed_dim, config.text_config.hidden_size)
+        self.language_model = AutoModelForCausalLM.from_config(config.text_config)
+        self.vocab_size = config.text_config.vocab_size
+        self.post_init()
+
+    # === HF plumbing: embeddings live in the language model ===
+    def get_input_embeddings(self) -> nn.Module:
+        return self.language_model.get_input_embeddings()
+
+    def set_input_embeddings(self, value: nn.Module) -> None:
+        self.language_model.set_input_embeddings(value)
+
+    def get_output_embeddings(self) -> nn.Module:
+        return self.language_model.get_output_embeddings()
+
+    def set_output_embeddings(self, value: nn.Module) -> None:
+        self.language_model.set_output_embeddings(value)
+
+    def get_decoder(self) -> nn.Module:
+        return self.language_model.get_decoder()
+
+    @property
+    def num_patches(self) -> int:
+        return self.vision_backbone.num_patches
+
+    def check_pixel_values(self, pixel_values: torch.Tensor) -> None:
+        """Raise a clear error for pixel values the vision backbone cannot take."""
+        size = self.config.image_sizes[0]
+        channels = 3 * self.config.num_backbones
+        if pixel_values.ndim != 4 or pixel_values.shape[1:] != (channels, size, size):
+            raise ValueError(
+                f"pixel_values must have shape [B, {channels}, {size}, {size}] for this model, got "
+                f"{tuple(pixel_values.shape)}; build them with the model's PrismaticProcessor / image processor"
+            )
+
+    def embed_images(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """Projected patch embeddings ``[B, P, H]``."""
+        self.check_pixel_values(pixel_values)
+        return self.projector(self.vision_backbone(pixel_values))
+
+    def forward(
+        self,
+        input_ids: torch.LongTensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        pixel_values: torch.FloatTensor | None = None,
+        labels: torch.LongTensor | None = None,
+        inputs_embeds: torch.FloatTensor | None = None,
+        cache: Cache | None = None,
+        position_ids: torch.LongTensor | None = None,
+        use_cache: bool | None = None,
+        output_projector_features: bool = False,
+        logits_to_keep: int | torch.Tensor = 0,
+        **kwargs: Any,
+    ) -> PrismaticCausalLMOutputWithPast:
+        past_len = cache.get_seq_length() if cache is not None else 0
+
+        if pixel_values is None or past_len > 0:
+            # Text only, or a cached decoding step (the patches are already in the cache).
+            if attention_mask is not None and past_len > 0 and input_ids is not None:
+                attention_mask = self._multimodal_mask(attention_mask, past_len + input_ids.shape[1])
+            if attention_mask is not None and position_ids is None:
+                n_new = (input_ids if input_ids is not None else inputs_embeds).shape[1]
+                position_ids = (attention_mask.long().cumsum(-1) - 1).clamp(min=0)[:, -n_new:]
+            out = self.language_model(
+                input_ids=input_ids, attention_mask=attention_mask, position_ids=position_ids, cache=cache,
+                inputs_embeds=inputs_embeds, labels=labels, use_cache=use_cache, logits_to_keep=logits_to_keep, **kwargs,
+            )
+            return PrismaticCausalLMOutputWithPast(
+                loss=out.loss, logits=out.logits, cache=out.cache, hidden_states=out.hidden_states,
+                attentions=out.attentions, attention_mask=attention_mask,
+            )
+
+        if input_ids is None:
+            raise ValueError("multimodal forward needs input_ids (the prompt) together with pixel_values")
+        batch = input_ids.shape[0]
+        if pixel_values.shape[0] != batch:
+            raise ValueError(f"got {pixel_values.shape[0]} images for {batch} prompts; pass one image per prompt")
+        projected = self.embed_images(pixel_values)
+        text_embeds = self.get_input_embeddings()(input_ids)
+        projected = projected.to(text_embeds.dtype)
+        insert_after = first_attended_index(attention_mask, batch, input_ids.device)
+        mm_embeds = splice_patches(text_embeds, projected, insert_after)
+
+        n_patches = projected.shape[1]
+        text_mask = attention_mask if attention_mask is not None else torch.ones_like(input_ids)
+        patch_ones = torch.ones(batch, n_patches, dtype=text_mask.dtype, device=text_mask.device)
+        mm_mask = splice_patches(text_mask, patch_ones, insert_after)
+        mm_labels = None
+        if labels is not None:
+            patch_ignore = torch.full((batch, n_patches), IGNORE_INDEX, dtype=labels.dtype, device=labels.device)
+            mm_labels = splice_patches(labels, patch_ignore, insert_after)
+        if position_ids is None:
+            position_ids = (mm_mask.long().cumsum(-1) - 1).clamp(min=0)
+
+        out = self.language_model(
+            inputs_embeds=mm_embeds, attention_mask=mm_mask, position_ids=position_ids, cache=cache, labels=mm_labels,
+            use_cache=use_cache, logits_to_keep=logits_to_keep, **kwargs,
+        )
+        return PrismaticCausalLMOutputWithPast(
+            loss=out.loss, logits=out.logits, cache=out.cache, hidden_states=out.hidden_states,
+            attentions=out.attentions, projector_features=projected if output_projector_features else None,
+            labels=mm_labels, attention_mask=mm_mask,
+        )
+
+    def _multimodal_mask(self, attention_mask: torch.Tensor, total_len: int) -> torch.Tensor:
+        """``generate`` tracks a text-length mask; the cache holds ``num_patches`` more positions."""
+        if attention_mask.shape[1] == total_len:
+            return attention_mask
+        if attention_mask.shape[1] + self.num_patches != total_len:
+            raise ValueError(
+                f"attention_mask has length {attention_mask.shape[1]}, expected {total_len} (multimodal) or "
+                f"{total_len - self.num_patches} (text)"
+            )
+        batch = attention_mask.shape[0]
+        ones = torch.ones(batch, self.num_patches, dtype=attention_mask.dtype, device=attention_mask.device)
+        return splice_patches(attention_mask, ones, first_attended_index(attention_mask, batch, attention_mask.device))
+
+    def prepare_inputs_for_generation(
+        self,
+        input_ids: torch.LongTensor,
+        next_sequence_length: int | None = None,
+        cache: Cache | None = None,
+        attention_mask: torch.Tensor | None = None,
+        pixel_values: torch.FloatTensor | None = None,
+        is_first_iteration: bool | None = False,
+        **kwargs: Any,
+    ) -> dict[str, Any]:
+        prefill = cache is None or cache.get_seq_length() == 0
+        if not prefill:
+            input_ids = input_ids[:, -(next_sequence_length or 1):]
+        inputs = {"input_ids": input_ids, "attention_mask": attention_mask, "cache": cache,
+                  "use_cache": kwargs.get("use_cache", True)}
+        if prefill:
+            inputs["pixel_values"] = pixel_values
+        return inputs
+
+
+class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
+    """A Prismatic VLM whose last ``n_action_bins`` vocabulary ids are action bins (SPEC §2, §4)."""
+
+    config_class = OpenVLAConfig
+    config: OpenVLAConfig
+
+    def __init__(self, config: OpenVLAConfig) -> None:
+        super().__init__(config)
+        self.norm_stats = config.norm_stats or {}
+        # The action ids sit below the padded vocab: base vocab = padded size - pad_to_multiple_of (SPEC §1).
+        self.action_tokenizer = ActionTokenizer(self.base_vocab_size, n_bins=config.n_action_bins)
+
+    @property
+    def base_vocab_size(self) -> int:
+        return self.config.text_config.vocab_size - self.config.pad_to_multiple_of
+
+    def get_unnorm_key(self, unnorm_key: str | None) -> str:
+        return resolve_unnorm_key(self.norm_stats, unnorm_key)
+
+    def get_action_dim(self, unnorm_key: str | None = None) -> int:
+        return len(self.norm_stats[self.get_unnorm_key(unnorm_key)]["action"]["q01"])
+
+    def get_action_stats(self, unnorm_key: str | None = None) -> dict[str, Any]:
+        return self.norm_stats[self.get_unnorm_key(unnorm_key)]["action"]
+
+    def decode_actions(self, action_token_ids: np.ndarray, unnorm_key: str | None = None) -> np.ndarray:
+        """Token ids ``[..., action_dim]`` -> un-normalized actions with the dataset's statistics and mask."""
+        normalized = self.action_tokenizer.decode(action_token_ids)
+        return unnormalize_actions(normalized, self.get_action_stats(unnorm_key))
+
+    # === Inference ===
+    def _left_align(
+        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor | None
+    ) -> tuple[torch.LongTensor, torch.Tensor]:
+        """Rows as lists of real tokens, each ending in the "▁" token (SPEC §1), re-packed with left padding.
+
+        The release appends 29871 to ``input_ids`` but forgets the mask; here both grow together, and rows of a
+        batch may have any padding on input.
+        """
+        if attention_mask is None:
+            attention_mask = torch.ones_like(input_ids)
+        space = self.config.space_token_id
+        rows = [ids[m.bool()].tolist() for ids, m in zip(input_ids, attention_mask)]
+        rows = [r if r and r[-1] == space else r + [space] for r in rows]
+        width = max(len(r) for r in rows)
+        pad = self.config.pad_token_id if self.config.pad_token_id is not None else 0
+        ids = torch.full((len(rows), width), pad, dtype=torch.long)
+        mask = torch.zeros((len(rows), width), dtype=torch.long)
+        for b, r in enumerate(rows):
+            ids[b, width - len(r):] = torch.tensor(r, dtype=torch.long)
+            mask[b, width - len(r):] = 1
+        return ids.to(input_ids.device), mask.to(input_ids.device)
+
+    @torch.inference_mode()
+    def greedy_action_tokens(
+        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
+        static_cache: bool = False,
+    ) -> torch.LongTensor:
+        """Exactly ``n_tokens`` greedy tokens per row: one prefill, then a KV-cached argmax loop.
+
+        This is ``generate(do_sample=False, max_new_tokens=n)`` without its per-step machinery (logits processors,
+        stopping criteria, input re-preparation); the ids are the same. ``static_cache`` preallocates the KV cache
+        for the whole sequence (fixed shapes, the precondition for compiling the decoder step).
+        """
+        cache = None
+        if static_cache:
+            total = input_ids.shape[1] + self.num_patches + n_tokens
+            cache = StaticCache(config=self.config.text_config, max_cache_len=total)
+        out = self(input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, use_cache=True,
+                   cache=cache, logits_to_keep=1)
+        cache, mask = out.cache, out.attention_mask
+        next_tok = out.logits[:, -1].argmax(dim=-1)
+        tokens = [next_tok]
+        ones = torch.ones(mask.shape[0], 1, dtype=mask.dtype, device=mask.device)
+        for _ in range(n_tokens - 1):
+            mask = torch.cat([mask, ones], dim=1)
+            position_ids = mask.long().sum(dim=1, keepdim=True) - 1
+            step = self.language_model(input_ids=next_tok[:, None], attention_mask=mask, position_ids=position_ids,
+                                        cache=cache, use_cache=True)
+            cache = step.cache
+            next_tok = step.logits[:, -1].argmax(dim=-1)
+            tokens.append(next_tok)
+        return torch.stack(tokens, dim=1)
+
+    @torch.inference_mode()
+    def generate_action_tokens(
+        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
+        **generate_kwargs: Any,
+    ) -> torch.LongTensor:
+        """The same tokens through HF ``generate`` (for sampling or other generation options)."""
+        generate_kwargs = {"do_sample": False, **generate_kwargs}
+        generated = self.generate(
+            input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, max_new_tokens=n_tokens,
+            min_new_tokens=n_tokens, pad_token_id=self.config.pad_token_id, **generate_kwargs,
+        )
+        return generated[:, -n_tokens:]
+
+    @torch.inference_mode()
+    def predict_action(
+        self,
+        input_ids: torch.LongTensor | None = None,
+        pixel_values: torch.FloatTensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        unnorm_key: str | None = None,
+        use_generate: bool = False,
+        **generate_kwargs: Any,
+    ) -> np.ndarray:
+        """Greedy action prediction, un-normalized with the statistics of ``unnorm_key`` (SPEC §4).
+
+        One prompt gives an array of shape ``(action_dim,)`` as in the release; a batch of ``B`` prompts (any
+        padding) gives ``(B, action_dim)``, each row equal to its single call. ``generate_kwargs`` other than
+        ``do_sample=False`` (or ``use_generate=True``) route through HF ``generate``.
+        """
+        if input_ids is None or pixel_values is None:
+            raise ValueError("predict_action needs input_ids and pixel_values (use the model's PrismaticProcessor)")
+        key = self.get_unnorm_key(unnorm_key)
+        action_dim = self.get_action_dim(key)
+        ids, mask = self._left_align(input_ids, attention_mask)
+        pixel_values = pixel_values.to(device=self.device, dtype=self.vision_dtype)
+        sampling = {k: v for k, v in generate_kwargs.items() if not (k == "do_sample" and v is False)}
+        if use_generate or sampling:
+            tokens = self.generate_action_tokens(ids, mask, pixel_values, action_dim, **generate_kwargs)
+        else:
+            tokens = self.greedy_action_tokens(ids, mask, pixel_values, action_dim)
+        actions = self.decode_actions(tokens.cpu().numpy(), key)
+        return actions[0] if actions.shape[0] == 1 and input_ids.shape[0] == 1 else actions
+
+    @property
+    def vision_dtype(self) -> torch.dtype:
+        return self.vision_backbone.featurizer.patch_embed.proj.weight.dtype

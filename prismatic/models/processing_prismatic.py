@@ -1,0 +1,226 @@
+"""Image processor and processor with the released ``preprocessor_config.json`` fields (SPEC §1, §4).
+
+The image transform is the one used for training too: the data pipeline is handed ``image_processor.transform``.
+When a file carries ``tvf_*`` parameters (the release's bf16-rounded DINO normalization, say), those are what
+is applied, exactly as stored.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torchvision.transforms.functional as TVF
+from PIL import Image
+from torchvision.transforms import InterpolationMode
+from transformers import BatchFeature, ProcessorMixin
+from transformers.image_processing_utils import BaseImageProcessor
+
+from prismatic.models.backbones.vision.featurizer import get_vision_specs
+
+PIL_TO_TV_INTERPOLATION = {0: InterpolationMode.NEAREST, 1: InterpolationMode.LANCZOS, 2: InterpolationMode.BILINEAR,
+                           3: InterpolationMode.BICUBIC, 4: InterpolationMode.BOX, 5: InterpolationMode.HAMMING}
+NAME_TO_PIL_INTERPOLATION = {"nearest": 0, "lanczos": 1, "bilinear": 2, "bicubic": 3, "box": 4, "hamming": 5}
+RESIZE_STRATEGIES = ("resize-naive", "letterbox", "resize-crop")
+
+
+def letterbox_pad(image: Image.Image, fill: Sequence[int]) -> Image.Image:
+    """Pad to a square, centred, with ``fill`` (the mean colour), as Prismatic's ``letterbox`` strategy does."""
+    w, h = image.size
+    side = max(w, h)
+    if w == h:
+        return image
+    canvas = Image.new("RGB", (side, side), tuple(int(c) for c in fill))
+    canvas.paste(image, ((side - w) // 2, (side - h) // 2))
+    return canvas
+
+
+def to_pil_rgb(image: Any) -> Image.Image:
+    """Accept a PIL RGB image or a uint8 ``H x W x 3`` array; anything else is a clear error."""
+    if isinstance(image, np.ndarray):
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"expected a uint8 H x W x 3 RGB array, got dtype {image.dtype} and shape {image.shape}")
+        image = Image.fromarray(image)
+    if not isinstance(image, Image.Image):
+        raise TypeError(f"expected a PIL.Image or a numpy uint8 array, got {type(image).__name__}")
+    if image.mode != "RGB":
+        raise ValueError(f"expected an RGB image, got mode {image.mode!r}; convert it with image.convert('RGB')")
+    if image.width < 1 or image.height < 1:
+        raise ValueError(f"image is empty ({image.width} x {image.height})")
+    return image
+
+
+class PrismaticImageProcessor(BaseImageProcessor):
+    """Resize (or letterbox), centre crop and normalize once per vision backbone; stack along channels."""
+
+    model_input_names = ["pixel_values"]
+
+    def __init__(
+        self,
+        use_fused_vision_backbone: bool = False,
+        image_resize_strategy: str = "letterbox",
+        input_sizes: list[list[int]] | None = None,
+        interpolations: list[str] | None = None,
+        means: list[list[float]] | None = None,
+        stds: list[list[float]] | None = None,
+        tvf_resize_params: list[dict[str, Any]] | None = None,
+        tvf_crop_params: list[dict[str, Any]] | None = None,
+        tvf_normalize_params: list[dict[str, Any]] | None = None,
+        tvf_do_letterbox: bool | None = None,
+        tvf_letterbox_fill: list[int] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if image_resize_strategy not in RESIZE_STRATEGIES:
+            raise ValueError(f"unknown image_resize_strategy {image_resize_strategy!r}; use one of {RESIZE_STRATEGIES}")
+        n = 2 if use_fused_vision_backbone else 1
+        self.use_fused_vision_backbone = use_fused_vision_backbone
+        self.image_resize_strategy = image_resize_strategy
+        self.input_sizes = [list(s) for s in (input_sizes or [[3, 224, 224]] * n)]
+        self.interpolations = list(interpolations or ["bicubic"] * n)
+        self.means = [list(m) for m in (means or [[0.5, 0.5, 0.5]] * n)]
+        self.stds = [list(s) for s in (stds or [[0.5, 0.5, 0.5]] * n)]
+        self.tvf_resize_params = tvf_resize_params or [
+            {"size": s[-1] if image_resize_strategy == "resize-crop" else s[-2:], "interpolation": NAME_TO_PIL_INTERPOLATION[i], "max_size": None, "antialias": True}
+            for s, i in zip(self.input_sizes, self.interpolations)
+        ]
+        self.tvf_crop_params = tvf_crop_params or [{"output_size": s[-2:]} for s in self.input_sizes]
+        self.tvf_normalize_params = tvf_normalize_params or [
+            {"mean": m, "std": s, "inplace": False} for m, s in zip(self.means, self.stds)
+        ]
+        self.tvf_do_letterbox = image_resize_strategy == "letterbox" if tvf_do_letterbox is None else tvf_do_letterbox
+        self.tvf_letterbox_fill = tvf_letterbox_fill
+        if self.tvf_do_letterbox and self.tvf_letterbox_fill is None:
+            self.tvf_letterbox_fill = [int(round(255 * c)) for c in self.means[0]]
+        super().__init__(**kwargs)
+
+    FIELDS = ("use_fused_vision_backbone", "image_resize_strategy", "input_sizes", "interpolations", "means", "stds",
+              "tvf_resize_params", "tvf_crop_params", "tvf_normalize_params", "tvf_do_letterbox", "tvf_letterbox_fill")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field of the released file, ``None`` values included."""
+        return {**super().to_dict(), **{k: getattr(self, k) for k in self.FIELDS}}
+
+    @classmethod
+    def from_model_config(cls, config: Any) -> "PrismaticImageProcessor":
+        """The processor a model config implies (sizes from ``image_sizes``, normalization from the backbone id)."""
+        specs = get_vision_specs(config.vision_backbone_id)
+        return cls(
+            use_fused_vision_backbone=config.use_fused_vision_backbone,
+            image_resize_strategy=config.image_resize_strategy,
+            input_sizes=[[3, size, size] for size in config.image_sizes],
+            interpolations=["bicubic"] * len(specs),
+            means=[list(s.mean) for s in specs],
+            stds=[list(s.std) for s in specs],
+        )
+
+    def transform(self, image: Image.Image | np.ndarray) -> torch.Tensor:
+        """One image -> ``[3 * n_backbones, H, W]`` float tensor (the training and inference transform)."""
+        image = to_pil_rgb(image)
+        if self.tvf_do_letterbox:
+            image = letterbox_pad(image, self.tvf_letterbox_fill)
+        views = []
+        for resize, crop, norm in zip(self.tvf_resize_params, self.tvf_crop_params, self.tvf_normalize_params):
+            resize = dict(resize)
+            interpolation = resize.pop("interpolation", 3)
+            if isinstance(interpolation, int):
+                interpolation = PIL_TO_TV_INTERPOLATION[interpolation]
+            size = resize.pop("size")
+            img = TVF.resize(image, size=list(size) if isinstance(size, (list, tuple)) else size,
+                             interpolation=interpolation, **resize)
+            img = TVF.center_crop(img, output_size=list(crop["output_size"]))
+            views.append(TVF.normalize(TVF.to_tensor(img), **norm))
+        return torch.cat(views, dim=0)
+
+    def __call__(self, images: Any, return_tensors: str | None = "pt", **kwargs: Any) -> BatchFeature:
+        return self.preprocess(images, return_tensors=return_tensors, **kwargs)
+
+    def preprocess(self, images: Any, return_tensors: str | None = "pt", **_: Any) -> BatchFeature:
+        if not isinstance(images, (list, tuple)):
+            images = [images]
+        pixel_values = torch.stack([self.transform(img) for img in images])
+        return BatchFeature(data={"pixel_values": pixel_values}, tensor_type=return_tensors)
+
+
+class PrismaticProcessor(ProcessorMixin):
+    """Tokenizer + image processor; called as ``processor(text, images)`` like the release."""
+
+    def __init__(self, image_processor: PrismaticImageProcessor | None = None, tokenizer: Any = None, **kwargs: Any) -> None:
+        super().__init__(image_processor, tokenizer, **kwargs)
+
+    def __call__(
+        self,
+        text: str | list[str],
+        images: Any,
+        padding: bool | str = False,
+        truncation: bool | None = None,
+        max_length: int | None = None,
+        return_tensors: str | None = "pt",
+        **_: Any,
+    ) -> BatchFeature:
+        texts = [text] if isinstance(text, str) else list(text)
+        image_list = list(images) if isinstance(images, (list, tuple)) else [images]
+        if len(texts) != len(image_list):
+            raise ValueError(f"got {len(texts)} prompts and {len(image_list)} images; pass one image per prompt")
+        if len(texts) > 1 and not padding:
+            padding = True
+        pixel_values = self.image_processor(image_list, return_tensors=return_tensors)["pixel_values"]
+        text_inputs = self.tokenizer(texts, return_tensors=return_tensors, padding=padding, truncation=truncation,
+                                     max_length=max_length)
+        return BatchFeature(data={**text_inputs, "pixel_values": pixel_values})
+
+    def batch_decode(self, *args: Any, **kwargs: Any) -> list[str]:
+        return self.tokenizer.batch_decode(*args, **kwargs)
+
+    def decode(self, *args: Any, **kwargs: Any) -> str:
+        return self.tokenizer.decode(*args, **kwargs)
+
+    def save_pretrained(self, save_directory: str | os.PathLike, **kwargs: Any) -> list[str]:
+        """Write the released layout: ``preprocessor_config.json``, ``processor_config.json`` and the Llama
+        tokenizer files (``tokenizer.model``, ``tokenizer.json``, ``tokenizer_config.json``,
+        ``special_tokens_map.json``, ``added_tokens.json``)."""
+        out = Path(save_directory)
+        out.mkdir(parents=True, exist_ok=True)
+        self.image_processor.save_pretrained(out)
+        preprocessor_file = out / "preprocessor_config.json"
+        preprocessor = json.loads(preprocessor_file.read_text())
+        preprocessor["processor_class"] = type(self).__name__
+        preprocessor_file.write_text(json.dumps(preprocessor, indent=2, sort_keys=True) + "\n")
+        (out / "processor_config.json").write_text(json.dumps({"processor_class": type(self).__name__}, indent=2) + "\n")
+        write_llama_tokenizer_files(self.tokenizer, out)
+        return [str(out / f) for f in sorted(os.listdir(out))]
+
+    @property
+    def model_input_names(self) -> list[str]:
+        return list(dict.fromkeys(self.tokenizer.model_input_names + self.image_processor.model_input_names))
+
+
+def write_llama_tokenizer_files(tokenizer: Any, out: Path) -> None:
+    """The tokenizer files of the released checkpoints; transformers 5 alone writes only the first two."""
+    tokenizer.save_pretrained(out)
+    vocab_file = getattr(tokenizer, "vocab_file", None)
+    if vocab_file and Path(vocab_file).is_file() and Path(vocab_file).resolve() != (out / "tokenizer.model").resolve():
+        shutil.copyfile(vocab_file, out / "tokenizer.model")
+    added = {tok.content: idx for idx, tok in tokenizer.added_tokens_decoder.items() if idx >= tokenizer.vocab_size}
+    (out / "added_tokens.json").write_text(json.dumps(added, indent=2) + "\n")
+    (out / "special_tokens_map.json").write_text(json.dumps(
+        {k: {"content": v, "lstrip": False, "normalized": False, "rstrip": False, "single_word": False}
+         for k, v in tokenizer.special_tokens_map.items() if isinstance(v, str)}, indent=2) + "\n")
+    config_file = out / "tokenizer_config.json"
+    config = json.loads(config_file.read_text())
+    config.update({
+        "add_bos_token": True, "add_eos_token": False, "padding_side": tokenizer.padding_side,
+        "model_max_length": tokenizer.model_max_length, "tokenizer_class": "LlamaTokenizer",
+        "added_tokens_decoder": {
+            str(idx): {"content": tok.content, "lstrip": tok.lstrip, "normalized": tok.normalized,
+                       "rstrip": tok.rstrip, "single_word": tok.single_word, "special": tok.special}
+            for idx, tok in sorted(tokenizer.added_tokens_decoder.items())
+        },
+    })
+    config.pop("is_local", None)
+    config.pop("local_files_only", None)
+    config_file.write_text(json.dumps(config, indent=2) + "\n")
