@@ -1,4 +1,8 @@
-"""Helpers for tests of the repository's scripts: import a script file as a module, find a free port."""
+"""Helpers for tests of the repository's command lines: find a free port; import a script file as a module.
+
+Tests import the library (the scripts are thin command lines over it) or run a script as a subprocess;
+``load_script`` stays only until ``tests/vla_scripts/test_train.py`` no longer needs it.
+"""
 
 from __future__ import annotations
 

@@ -69,7 +69,8 @@ def test_library_imports_no_command_line_folder() -> None:
 
 
 def test_serving_and_the_model_import_no_tensorflow() -> None:
-    code = ("import sys; import prismatic.serving.app, prismatic.serving.policy, prismatic.models; "
+    code = ("import sys; import prismatic.serving.app, prismatic.serving.deploy, prismatic.serving.policy, "
+            "prismatic.models; "
             "bad = [m for m in ('tensorflow', 'tensorflow_datasets') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=PKG.parent)

@@ -57,8 +57,7 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
         print(f"[1/4] reusing the demonstrations in {data_dir / 'metaworld_mt'}")
         return
     print(f"[1/4] collecting {episodes_per_task} expert demonstrations per task: {', '.join(tasks)}")
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from collect_metaworld import collect
+    from prismatic.eval.metaworld.collect import collect
 
     collect(data_dir, tasks, episodes_per_task, seed=seed)
 

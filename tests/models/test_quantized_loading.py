@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from repo_scripts import load_script
 from tiny_models import random_image
 
 from prismatic.models.checkpoint import load_checkpoint, quantization_kwargs
-from prismatic.vla.prompting import vla_prompt
+from prismatic.serving import deploy
 from prismatic.serving.policy import model_precision
+from prismatic.vla.prompting import vla_prompt
 
 bnb = pytest.importorskip("bitsandbytes")
 
@@ -54,7 +54,6 @@ def test_quantized_model_acts(quantized):
 
 
 def test_deploy_loader_quantizes(tiny_vla_dir):
-    deploy = load_script("vla_scripts/deploy.py", "openvla_deploy_script")
     cfg = deploy.parse_config(["--openvla_path", str(tiny_vla_dir), "--load_in_4bit", "--device", "cpu",
                                  "--warmup", "false"])
     assert cfg.load_in_4bit and not cfg.load_in_8bit

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import requests
 import uvicorn
-from repo_scripts import free_port, load_script
+from repo_scripts import free_port
 from tiny_models import random_image
 
-from prismatic.vla.prompting import vla_prompt
-from prismatic.serving import PolicyClient, PolicyServerError
+from prismatic.serving import PolicyClient, PolicyServerError, deploy
 from prismatic.serving import client as client_module
+from prismatic.vla.prompting import vla_prompt
 
 ROOT = Path(__file__).resolve().parents[2]
 API_KEY = "test-key-0123456789"
@@ -27,14 +27,9 @@ IMAGE = random_image(np.random.default_rng(5), 112)
 INSTRUCTION = "stack the blocks"
 
 
-def load_deploy_module():
-    return load_script("vla_scripts/deploy.py", "openvla_deploy_script")
-
-
 @pytest.fixture(scope="module")
 def keyed_server(tiny_vla_dir) -> str:
     """``deploy.build_app`` with ``--api_key``, served on a free loopback port by uvicorn in a daemon thread."""
-    deploy = load_deploy_module()
     cfg = deploy.parse_config(["--openvla_path", str(tiny_vla_dir), "--api_key", API_KEY, "--max_batch_size", "4"])
     app = deploy.build_app(cfg)
     port = free_port()

@@ -1,2 +1,3 @@
 """Meta-World: env wrapper (:mod:`.env`), scripted experts and baselines (:mod:`.experts`), the RLDS dataset
-registration (:mod:`.dataset`, imports TensorFlow) and the evaluation harness (:mod:`.evaluate`)."""
+registration (:mod:`.dataset`, imports TensorFlow), expert demonstration collection (:mod:`.collect`) and the
+evaluation harness (:mod:`.evaluate`)."""

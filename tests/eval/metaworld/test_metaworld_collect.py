@@ -1,4 +1,4 @@
-"""scripts/collect_metaworld.py writes a real RLDS dataset that tfds and the registered transform read back."""
+"""prismatic.eval.metaworld.collect writes a real RLDS dataset that tfds and the registered transform read back."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tensorflow_datasets as tfds
-from repo_scripts import load_script
 
+from prismatic.eval.metaworld.collect import collect
 from prismatic.eval.metaworld.dataset import DATASET_CONFIG, DATASET_NAME, metaworld_transform
 from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS, from_env_action
 from prismatic.vla.datasets.rlds import reader
@@ -17,9 +17,8 @@ from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS, OXE_ST
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 
 
-def _collect(out: Path, *flags: str) -> dict:
-    args = ["--out", str(out), "--tasks", ",".join(TASKS), "--episodes-per-task", "2", *flags]
-    return load_script("scripts/collect_metaworld.py").main(args)
+def _collect(out: Path, workers: int) -> dict:
+    return collect(out, TASKS, 2, workers=workers)
 
 
 def _episodes(data_dir: Path) -> list[dict]:
@@ -31,13 +30,13 @@ def _episodes(data_dir: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("metaworld_rlds")
-    stats = _collect(out, "--workers", "2")  # both tasks at once, in two processes
+    stats = _collect(out, workers=2)  # both tasks at once, in two processes
     assert [stats[t]["episodes"] for t in TASKS] == [2, 2]
     return out
 
 
 def test_one_worker_writes_the_same_dataset_as_two(data_dir: Path, tmp_path: Path) -> None:
-    _collect(tmp_path, "--workers", "1")
+    _collect(tmp_path, workers=1)
     parallel, serial = _episodes(data_dir), _episodes(tmp_path)
     assert [ep["task"] for ep in parallel] == [ep["task"] for ep in serial]  # tfds orders by key: same keys
     for a, b in zip(parallel, serial):

@@ -1,7 +1,7 @@
 """Session fixtures for the data-pipeline tests: tiny real RLDS datasets, written once per session.
 
-* ``tiny_data_dir``: ``bridge_orig`` and ``fractal20220817_data`` in their raw layouts (``scripts/make_tiny_rlds.py``,
-  8 episodes x 10 steps, 64 px), read through the real registry.
+* ``tiny_data_dir``: ``bridge_orig`` and ``fractal20220817_data`` in their raw layouts
+  (:mod:`prismatic.vla.datasets.rlds.tiny_datasets`, 8 episodes x 10 steps, 64 px), read through the real registry.
 * ``mix_data_dir``: two identical-size datasets ``tiny_mix_a`` / ``tiny_mix_b`` in a minimal layout (32 px frame,
   proprio = (episode id, step), 3-D actions), registered here with an identity transform, for mixture / rank /
   determinism tests that need to know exactly which episode a sample came from.
@@ -10,16 +10,14 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import pytest
+from rlds_test_helpers import MIX_EPISODES, mix_episode, register_mix
 
-# The suite runs with --import-mode=importlib (no sys.path insertion); the tests here share one helper module.
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rlds_test_helpers import MIX_EPISODES, load_script, mix_episode, register_mix  # noqa: E402
+from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -38,7 +36,7 @@ def _statistics_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tiny_rlds")
-    load_script("make_tiny_rlds").write_tiny_datasets(out, episodes=8, steps=10, size=64, seed=0)
+    write_tiny_datasets(out, episodes=8, steps=10, size=64, seed=0)
     import prismatic.vla.datasets.rlds.oxe  # noqa: F401  (the real registry: bridge_orig, fractal20220817_data)
 
     return out

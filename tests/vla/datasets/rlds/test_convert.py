@@ -1,4 +1,5 @@
-"""scripts/convert_to_rlds.py: a folder of episodes -> an RLDS dataset the pipeline reads; clear input errors."""
+"""prismatic.vla.datasets.rlds.convert: a folder of episodes -> an RLDS dataset the pipeline reads; clear input errors.
+(Its command line, ``scripts/convert_to_rlds.py``, runs in ``tests/scripts/test_cli.py``.)"""
 
 from __future__ import annotations
 
@@ -8,9 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from rlds_test_helpers import load_script
 
-from prismatic.vla.datasets.rlds import reader
+from prismatic.vla.datasets.rlds import convert, reader
 
 
 def _write_episode(
@@ -29,14 +29,16 @@ def _write_episode(
     return actions
 
 
-def test_convert_and_read_back(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    convert = load_script("convert_to_rlds")
+def test_convert_and_read_back(tmp_path: Path) -> None:
     src = tmp_path / "episodes"
     a0 = _write_episode(src / "episode_000")
     a1 = _write_episode(src / "episode_001", T=6, actions_as="json", seed=1)
-    assert convert.main(["--episodes", str(src), "--out", str(tmp_path / "data"), "--name", "my_robot"]) == 0
-    printed = capsys.readouterr().out
-    assert "register_dataset(" in printed and "'my_robot'" in printed
+    path = convert.convert(src, tmp_path / "data", "my_robot")
+    assert path == tmp_path / "data" / "my_robot" / "1.0.0"
+    _, layout = convert.check_episodes(src)
+    assert layout == {"action": (4,), "image": (24, 32)}
+    snippet = convert.registration_snippet("my_robot", "wrist_image" in layout, "state" in layout, layout["action"][0])
+    assert "register_dataset(" in snippet and "'my_robot'" in snippet and '"wrist": None' in snippet
 
     builder = reader.load_builder("my_robot", tmp_path / "data")
     assert builder.info.splits["train"].num_examples == 2
@@ -77,7 +79,6 @@ def test_convert_and_read_back(tmp_path: Path, capsys: pytest.CaptureFixture) ->
     ],
 )
 def test_bad_input_gives_a_clear_error(tmp_path: Path, breakage: str, message: str) -> None:
-    convert = load_script("convert_to_rlds")
     src = tmp_path / "episodes"
     _write_episode(src / "episode_000")
     ep = src / "episode_001"
@@ -104,7 +105,6 @@ def test_bad_input_gives_a_clear_error(tmp_path: Path, breakage: str, message: s
 
 
 def test_empty_folder(tmp_path: Path) -> None:
-    convert = load_script("convert_to_rlds")
     with pytest.raises(convert.ConversionError, match="holds no episode folders"):
         convert.convert(tmp_path, tmp_path / "data", "empty")
     with pytest.raises(convert.ConversionError, match="is not a folder"):

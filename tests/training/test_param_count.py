@@ -1,13 +1,9 @@
-import json
-import subprocess
-import sys
-from pathlib import Path
+"""prismatic.training.param_count reproduces the paper's parameter counts (its command line,
+``scripts/count_params.py``, runs in ``tests/scripts/test_cli.py``)."""
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "scripts"))
-from count_params import count  # noqa: E402
+from prismatic.training.param_count import count
 
 # The paper's parameter-efficient fine-tuning table (millions of trainable parameters), SPEC §7
 PAPER = {("full", 32): 7188.1, ("last-layer", 32): 465.1, ("frozen-vision", 32): 6760.4, ("sandwich", 32): 914.2,
@@ -23,9 +19,3 @@ def test_siglip_7b_counts_reproduce_the_paper(strategy: str, rank: int) -> None:
 def test_fused_7b_has_about_7_54_billion_parameters() -> None:
     assert count("prism-dinosiglip-224px+7b", "full")["total_params"] / 1e9 == pytest.approx(7.54, rel=0.005)
 
-
-def test_cli_prints_one_json_object() -> None:
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts/count_params.py"), "--model", "siglip-224px+7b",
-                           "--strategy", "frozen-vision"], capture_output=True, text=True, check=True)
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert set(out) >= {"total_params", "trainable_params"} and out["trainable_params"] == pytest.approx(6760.4e6, rel=0.005)

@@ -1,20 +1,18 @@
-"""scripts/make_tiny_rlds.py writes real RLDS in the raw Bridge / Fractal layouts, with learnable actions."""
+"""prismatic.vla.datasets.rlds.tiny_datasets writes real RLDS in the raw Bridge / Fractal layouts, with learnable
+actions (its command line, ``scripts/make_tiny_rlds.py``: ``tests/scripts/test_cli.py``)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
-from rlds_test_helpers import REPO, load_script
 
-from prismatic.vla.datasets.rlds import reader
+from prismatic.vla.datasets.rlds import reader, tiny_datasets
 
 
 def test_real_layouts_and_shapes(tmp_path: Path) -> None:
-    tiny = load_script("make_tiny_rlds")
-    tiny.main(["--out", str(tmp_path), "--episodes", "2", "--steps", "3"])  # real image shapes
+    written = tiny_datasets.write_tiny_datasets(tmp_path, episodes=2, steps=3)  # real image shapes
+    assert set(written) == {"bridge_orig", "fractal20220817_data"}
     bridge = reader.load_builder("bridge_orig", tmp_path)
     steps = bridge.info.features["steps"]
     assert str(bridge.info.version) == "1.0.0" and bridge.info.splits["train"].num_examples == 2
@@ -36,8 +34,7 @@ def test_real_layouts_and_shapes(tmp_path: Path) -> None:
 
 
 def test_actions_are_a_function_of_frame_and_instruction() -> None:
-    tiny = load_script("make_tiny_rlds")
-    episodes = list(tiny.bridge_episodes(6, 10, 64, seed=0))
+    episodes = list(tiny_datasets.bridge_episodes(6, 10, 64, seed=0))
     all_actions = np.concatenate([ep["steps"]["action"][1:] for ep in episodes])
     assert all_actions[:, :6].std(0).min() > 1e-3  # non-constant
     assert set(np.unique(all_actions[:, 6])) == {0.0, 1.0}
@@ -50,20 +47,11 @@ def test_actions_are_a_function_of_frame_and_instruction() -> None:
         for t in range(1, 10):
             # the square's centre, read back from the frame, and the instruction give the action
             frame = steps["observation"]["image_0"][t]
-            ys, xs = np.nonzero((frame == tiny.COLORS[color]).all(-1))
+            ys, xs = np.nonzero((frame == tiny_datasets.COLORS[color]).all(-1))
             position = np.array([xs.mean(), ys.mean()]) / 63.0
-            expected = tiny.expert_action(position, color, corner)
+            expected = tiny_datasets.expert_action(position, color, corner)
             np.testing.assert_allclose(steps["action"][t][:6], expected[:6], atol=0.02)
         # the state integrates the motion: Bridge's relabeling recovers the actions
         state = steps["observation"]["state"]
         np.testing.assert_allclose(state[1:, :6] - state[:-1, :6], steps["action"][:-1, :6], atol=1e-6)
 
-
-def test_cli_help_is_cheap() -> None:
-    out = subprocess.run(
-        [sys.executable, str(REPO / "scripts" / "make_tiny_rlds.py"), "--help"],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert "--episodes" in out.stdout and "--size" in out.stdout

@@ -1,21 +1,13 @@
-"""Helpers shared by the data-pipeline tests (a uniquely named module, so no clash with other conftests)."""
+"""Helpers shared by the data-pipeline tests (``tests/vla/datasets``; importable through pytest's ``pythonpath``)."""
 
 from __future__ import annotations
 
 import zlib
-from types import ModuleType
 from typing import Any
 
 import numpy as np
-import repo_scripts
-from repo_scripts import REPO  # noqa: F401  (re-exported for the data tests)
 
 MIX_EPISODES, MIX_STEPS, MIX_SIZE = 12, 6, 32
-
-
-def load_script(name: str) -> ModuleType:
-    """Import ``scripts/<name>.py`` as a module (scripts/ is not a package)."""
-    return repo_scripts.load_script(f"scripts/{name}.py")
 
 
 def mix_episode(name: str, episode: int, steps: int = MIX_STEPS, size: int = MIX_SIZE) -> dict[str, Any]:

@@ -1,0 +1,18 @@
+"""Total and trainable parameter counts of a named model under a training stage, built on the ``meta`` device
+(no memory for weights, so the 7B configs count in seconds). Command line: ``scripts/count_params.py``."""
+
+from __future__ import annotations
+
+from prismatic.conf.models import ModelConfig
+from prismatic.models.materialize import build_vla, vla_config
+from prismatic.training.stages import LoRAConfig, apply_stage, count_parameters
+
+
+def count(model_id: str, strategy: str, lora_rank: int = 32) -> dict[str, object]:
+    model = build_vla(vla_config(ModelConfig.named(model_id)), device="meta")
+    model = apply_stage(model, strategy, LoRAConfig(rank=lora_rank))
+    total, trainable = count_parameters(model)
+    out: dict[str, object] = {"model": model_id, "strategy": strategy, "total_params": total, "trainable_params": trainable}
+    if strategy == "lora":
+        out["lora_rank"] = lora_rank
+    return out

@@ -1,0 +1,69 @@
+"""The command lines are thin layers over the library and still work as ``python scripts/x.py``: every script
+answers ``--help``, and the cheap ones run for real. (The library behind each is tested where it lives.)"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# script -> a flag its --help must show (vla_scripts/train.py is tested in tests/vla_scripts/test_train.py)
+HELP = {
+    "scripts/bench_data.py": "--tiny-episodes",
+    "scripts/bench_inference.py": "--precisions",
+    "scripts/bench_train.py": "--batch-size",
+    "scripts/collect_metaworld.py": "--episodes-per-task",
+    "scripts/convert_to_rlds.py": "--episodes",
+    "scripts/count_params.py": "--lora-rank",
+    "scripts/export_hf.py": "--checkpoint",
+    "scripts/make_tiny_rlds.py": "--size",
+    "scripts/make_tiny_tokenizer.py": "--vocab-size",
+    "vla_scripts/deploy.py": "--openvla_path",
+    "vla_scripts/quickstart.py": "--policy-url",
+}
+
+
+def run(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, check=check, timeout=300)
+
+
+def test_every_script_is_listed() -> None:
+    scripts = {str(p.relative_to(ROOT)) for p in [*ROOT.glob("scripts/*.py"), *ROOT.glob("vla_scripts/*.py")]}
+    assert scripts - {"vla_scripts/train.py"} == set(HELP)
+
+
+@pytest.mark.parametrize("script", sorted(HELP))
+def test_help(script: str) -> None:
+    out = run(script, "--help")
+    assert "usage" in out.stdout and HELP[script] in out.stdout, out.stdout + out.stderr
+
+
+def test_count_params_prints_one_json_object() -> None:
+    out = run("scripts/count_params.py", "--model", "siglip-224px+7b", "--strategy", "frozen-vision")
+    counts = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(counts) >= {"total_params", "trainable_params"}
+    assert counts["trainable_params"] == pytest.approx(6760.4e6, rel=0.005)
+
+
+def test_convert_to_rlds_writes_and_prints_the_registration(tmp_path: Path) -> None:
+    episode = tmp_path / "episodes" / "episode_000"
+    episode.mkdir(parents=True)
+    for t in range(3):
+        Image.new("RGB", (16, 12), (40 * t, 0, 0)).save(episode / f"{t:03d}.png")
+    np.save(episode / "actions.npy", np.zeros((3, 4), np.float32))
+    (episode / "instruction.txt").write_text("push the button\n")
+    args = ["scripts/convert_to_rlds.py", "--episodes", str(tmp_path / "episodes"), "--out", str(tmp_path / "data")]
+    out = run(*args, "--name", "my_robot")
+    assert (tmp_path / "data" / "my_robot" / "1.0.0").is_dir()
+    assert "register_dataset(" in out.stdout and "'my_robot'" in out.stdout
+    again = run(*args, "--name", "my_robot", check=False)  # the version folder exists, no --overwrite
+    assert again.returncode == 2 and "error: " in again.stderr and "exists" in again.stderr
+    bad_name = run(*args, "--name", "My-Robot", check=False)
+    assert bad_name.returncode == 2 and "snake_case" in bad_name.stderr
