@@ -25,6 +25,7 @@ HELP = {
     "scripts/export_hf.py": "--checkpoint",
     "scripts/make_tiny_rlds.py": "--size",
     "scripts/make_tiny_tokenizer.py": "--vocab-size",
+    "scripts/merge_lora.py": "--base",
     "vla_scripts/deploy.py": "--openvla_path",
     "vla_scripts/quickstart.py": "--policy-url",
 }
