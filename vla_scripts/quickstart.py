@@ -71,7 +71,7 @@ def train_vla(data_dir: Path, run_root: Path, train_steps: int | None) -> tuple[
         return run_dir, sum(r["step_time"] for r in rows) / 60
     cmd = [sys.executable, str(ROOT / "vla_scripts/train.py"), "--vla.type", VLA_TYPE, "--data_root_dir", str(data_dir),
            "--run_root_dir", str(run_root), "--run_id", "metaworld", "--dataset_modules", f"[{DATASET_MODULE}]",
-           "--wandb", "false", "--data_threads", "2"]
+           "--wandb", "false", "--data_threads", "2", "--export_dtype", "fp32"]  # evaluated in fp32 on the CPU
     if train_steps is not None:
         cmd += ["--vla.max_steps", str(train_steps)]
     if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):

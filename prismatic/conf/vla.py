@@ -33,8 +33,17 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     lora_rank: int = 32
     lora_alpha: int | None = None
     lora_dropout: float = 0.0
-    #: QLoRA: load the frozen base in 4 bit (CUDA only)
+    #: QLoRA: load the frozen base in 4 bit (CUDA, one GPU, with --pretrained_checkpoint)
     quantize_4bit: bool = False
+    #: dtype to load --pretrained_checkpoint in: auto (as stored; the release ships bf16) | bf16 | fp32
+    load_dtype: str = "auto"
+    #: the LLM's attention kernel: sdpa | eager | flash_attention_2 (timm's fused attention stays on in the ViTs)
+    attn_implementation: str = "sdpa"
+    #: pretrained vision towers for a run from base_vlm (the paper's start): one timm checkpoint file or folder
+    #: per tower, in the order of the model's timm ids (DINOv2, SigLIP); without them the towers are random
+    vision_weights: list[str] | None = None
+    #: a local HF Llama-2 directory for the LLM of a run from base_vlm; without it the LLM is random
+    llm_weights: str | None = None
 
     epochs: int = 1000
     max_steps: int | None = None
@@ -95,6 +104,9 @@ _TINY = dict(base_vlm="tiny-dinosiglip+tiny-llama", expected_world_size=1, globa
              target_action_accuracy=None, enable_gradient_checkpointing=False,
              enable_mixed_precision_training=False)
 register_vla("tiny+mx-tiny-bridge", data_mix="bridge", **_TINY)
+# The tiny mixture on two CPU ranks with gradient accumulation 2 (2 ranks x 4 x 2 = 16): the README's torchrun example
+register_vla("tiny+mx-tiny-mix", parent="tiny+mx-tiny-bridge", data_mix="bridge_fractal", expected_world_size=2,
+             global_batch_size=16, per_device_batch_size=4, max_steps=20)
 register_vla("tiny+lora-tiny-bridge", parent="tiny+mx-tiny-bridge", stage="lora", lora_rank=8, learning_rate=3e-3)
 
 # The quick start's Meta-World experiment (vla_scripts/quickstart.py): the tiny fused model on 4-D actions,

@@ -3,12 +3,12 @@ Prismatic VLM run into an already-built OpenVLA model, on the CPU, in the model'
 
 Formats:
 
-- vision (``--vision_weights``, one per tower in the order of ``config.timm_model_ids``): a timm checkpoint file
+- vision (``--vla.vision_weights``, one per tower in the order of ``config.timm_model_ids``): a timm checkpoint file
   (``.safetensors``, or ``.bin`` / ``.pth`` read with ``weights_only=True``) or a timm hub folder holding one of
   :data:`TIMM_FILES`. Keys are timm's; timm's own ``checkpoint_filter_fn`` converts foreign layouts (open_clip's
   ``visual.trunk.*``, original DINOv2) and resamples ``pos_embed`` (DINOv2 ships at 518 px), LayerScale ``gamma``
   becomes ``scale_factor`` (SPEC §1) and a classifier ``head`` is dropped (we build with ``num_classes=0``).
-- LLM (``--llm_weights``): an HF Llama directory (``config.json`` + ``model.safetensors`` / sharded safetensors +
+- LLM (``--vla.llm_weights``): an HF Llama directory (``config.json`` + ``model.safetensors`` / sharded safetensors +
   index / ``pytorch_model*.bin``), copied tensor by tensor; its vocab rows fill the first rows of our padded
   embedding and LM head, the ``<PAD>`` / padding rows keep their initialization.
 - Prismatic VLM (``--pretrained_vlm``): a prismatic-vlms run directory, ``config.json`` (``{"model": {...}}``) and
@@ -36,7 +36,7 @@ from transformers.utils import SAFE_WEIGHTS_INDEX_NAME, SAFE_WEIGHTS_NAME, WEIGH
 from transformers.utils.hub import get_checkpoint_shard_files
 
 #: the trainer flags named in error messages
-VISION_FLAG, LLM_FLAG, VLM_FLAG = "--vision_weights", "--llm_weights", "--pretrained_vlm"
+VISION_FLAG, LLM_FLAG, VLM_FLAG = "--vla.vision_weights", "--vla.llm_weights", "--pretrained_vlm"
 CHECKPOINT_FLAG = "--pretrained_checkpoint"
 #: weight files looked for, in this order, in a timm hub folder
 TIMM_FILES = ("model.safetensors", "pytorch_model.bin", "open_clip_model.safetensors", "open_clip_pytorch_model.bin")

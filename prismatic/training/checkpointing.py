@@ -1,8 +1,17 @@
-"""Training checkpoints: ``RUN_DIR/checkpoints/step-XXXXXXX/`` with the model (or only its trainable LoRA
-weights), optimizer, scheduler, RNG states and the data stream position.
+"""Sharded training checkpoints: ``RUN_DIR/checkpoints/step-XXXXXXX/``.
 
-A checkpoint is written into ``.step-XXXXXXX.tmp`` and renamed when complete, so a crash mid-save leaves only a
-temporary directory, which is ignored and cleaned up: the latest complete checkpoint is always loadable.
+One step directory holds
+
+- ``dcp/``: the model and optimizer through ``torch.distributed.checkpoint`` (DCP). Each rank writes and reads only
+  its own shards (``__{rank}_0.distcp``; rank 0 adds ``.metadata``). LoRA runs leave the frozen base out.
+- ``rank-XXXXX.json`` and ``rank-XXXXX.pt``: what differs per rank: the position of its data stream and the
+  Python / NumPy RNG (JSON), the torch CPU RNG and the RNG of its own accelerator (tensors only, so they load with
+  ``weights_only=True``: no pickle from a run directory is ever executed).
+- ``trainer_state.json``: what all ranks share: step, scheduler, world size, format version.
+
+Every rank writes into ``.step-XXXXXXX.tmp`` (all ranks must see one file system, as on any cluster with shared
+storage); after every file is fsynced and every rank has arrived, rank 0 renames it, so a crash or a kill mid-save
+leaves only a temporary directory, which the next run removes: the latest complete checkpoint stays loadable.
 """
 
 from __future__ import annotations
@@ -17,30 +26,99 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.distributed as dist
+import torch.distributed.checkpoint as dcp
+import torch.nn as nn
+from torch.distributed.checkpoint.state_dict import (
+    StateDictOptions,
+    get_model_state_dict,
+    get_optimizer_state_dict,
+    set_model_state_dict,
+    set_optimizer_state_dict,
+)
 
 STEP_DIR = re.compile(r"^step-(\d{7})$")
+FORMAT = "dcp-1"
+TRAINER_STATE = "trainer_state.json"
 
 
-def rng_state() -> dict[str, Any]:
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
+def rank() -> int:
+    return dist.get_rank() if dist.is_initialized() else 0
+
+
+def world_size() -> int:
+    return dist.get_world_size() if dist.is_initialized() else 1
+
+
+def barrier() -> None:
+    if dist.is_initialized():
+        dist.barrier()
+
+
+# === Per-rank RNG: plain containers and tensors only ===
+def rng_state(device: torch.device | None = None) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """``(json_part, tensor_part)``: Python and NumPy RNG as lists; torch's CPU RNG and this rank's device RNG."""
+    py_version, py_state, py_gauss = random.getstate()
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
+    json_part = {"python": [py_version, list(py_state), py_gauss],
+                 "numpy": [np_name, np.asarray(np_keys).tolist(), int(np_pos), int(np_has_gauss), float(np_gauss)]}
+    tensors = {"torch": torch.get_rng_state()}
+    if device is not None and device.type == "cuda":
+        tensors["cuda"] = torch.cuda.get_rng_state(device)  # this rank's GPU only
+    return json_part, tensors
+
+
+def set_rng_state(json_part: dict[str, Any], tensors: dict[str, torch.Tensor], device: torch.device | None = None) -> None:
+    version, state, gauss = json_part["python"]
+    random.setstate((version, tuple(state), gauss))
+    name, keys, pos, has_gauss, np_gauss = json_part["numpy"]
+    np.random.set_state((name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, np_gauss))
+    torch.set_rng_state(tensors["torch"])
+    if device is not None and device.type == "cuda" and "cuda" in tensors:
+        torch.cuda.set_rng_state(tensors["cuda"], device)
+
+
+def load_tensors(path: Path) -> dict[str, torch.Tensor]:
+    """``torch.load(weights_only=True)`` with an error that says what a refused file means."""
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as exc:  # the unpickler refuses anything but tensors and plain containers
+        raise ValueError(f"{path} holds more than tensors and plain containers and is not loaded (a pickled object "
+                         f"in a run directory could run code); re-create the checkpoint with this version "
+                         f"of the trainer ({exc.__class__.__name__}: {str(exc).splitlines()[0][:200]})") from exc
+
+
+def _fsync_tree(path: Path) -> None:
+    for p in sorted(path.rglob("*")):
+        if p.is_file():
+            with open(p, "rb") as f:
+                os.fsync(f.fileno())
+    _fsync_dir(path)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def model_optimizer_state(model: nn.Module, optimizer: torch.optim.Optimizer | None,
+                          trainable_only: bool) -> dict[str, Any]:
+    """This rank's shards of the model (without frozen parameters when ``trainable_only``) and optimizer."""
+    options = StateDictOptions(ignore_frozen_params=trainable_only)
+    state: dict[str, Any] = {"model": get_model_state_dict(model, options=options)}
+    if optimizer is not None:
+        state["optim"] = get_optimizer_state_dict(model, optimizer, options=options)
     return state
-
-
-def set_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 class CheckpointManager:
     def __init__(self, run_dir: Path, keep_last: int = 2) -> None:
         if keep_last < 1:
             raise ValueError(f"keep_last must be >= 1, got {keep_last}")
-        self.dir = run_dir / "checkpoints"
+        self.dir = Path(run_dir) / "checkpoints"
         self.keep_last = keep_last
 
     def complete(self) -> list[Path]:
@@ -53,36 +131,83 @@ class CheckpointManager:
         done = self.complete()
         return done[-1] if done else None
 
-    def save(self, step: int, model_state: dict, optim_state: dict, trainer_state: dict[str, Any]) -> Path:
-        """Write one checkpoint (main rank only) and prune to the last ``keep_last``."""
-        self.dir.mkdir(parents=True, exist_ok=True)
-        final = self.dir / f"step-{step:07d}"
-        tmp = self.dir / f".{final.name}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        torch.save(model_state, tmp / "model.pt")
-        torch.save(optim_state, tmp / "optimizer.pt")
-        torch.save(trainer_state["rng"], tmp / "rng.pt")
-        (tmp / "trainer_state.json").write_text(json.dumps({k: v for k, v in trainer_state.items() if k != "rng"}, indent=2))
-        shutil.rmtree(final, ignore_errors=True)
-        os.replace(tmp, final)
-        for old in self.complete()[: -self.keep_last]:
-            shutil.rmtree(old, ignore_errors=True)
-        return final
-
     def remove_partial(self) -> None:
-        """Delete temporary directories that an interrupted save left behind."""
-        if self.dir.is_dir():
+        """Delete temporary directories that an interrupted save left behind (main rank; others wait)."""
+        if rank() == 0 and self.dir.is_dir():
             for p in self.dir.glob(".step-*.tmp"):
                 shutil.rmtree(p, ignore_errors=True)
+        barrier()
+
+    def save(self, step: int, model: nn.Module, optimizer: torch.optim.Optimizer, trainer_state: dict[str, Any],
+             rank_state: dict[str, Any], device: torch.device | None = None, trainable_only: bool = False) -> Path:
+        """Write one checkpoint (collective: every rank calls it) and prune to the last ``keep_last``."""
+        final = self.dir / f"step-{step:07d}"
+        tmp = self.dir / f".{final.name}.tmp"
+        if rank() == 0:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+        barrier()
+        dcp.save(model_optimizer_state(model, optimizer, trainable_only), checkpoint_id=str(tmp / "dcp"))
+        me = rank()
+        rng_json, rng_tensors = rng_state(device)
+        (tmp / f"rank-{me:05d}.json").write_text(json.dumps({"rank": me, **rank_state, "rng": rng_json}))
+        torch.save(rng_tensors, tmp / f"rank-{me:05d}.pt")
+        if me == 0:
+            state = {"format": FORMAT, "step": step, "world_size": world_size(), "trainable_only": trainable_only,
+                     **trainer_state}
+            (tmp / TRAINER_STATE).write_text(json.dumps(state, indent=2))
+        barrier()  # every rank's files are in place
+        if me == 0:
+            _fsync_tree(tmp)
+            shutil.rmtree(final, ignore_errors=True)
+            os.replace(tmp, final)
+            _fsync_dir(self.dir)
+            for old in self.complete()[: -self.keep_last]:
+                shutil.rmtree(old, ignore_errors=True)
+        barrier()
+        return final
 
     @staticmethod
-    def load(path: Path) -> tuple[dict, dict, dict[str, Any]]:
-        """``(model_state, optimizer_state, trainer_state)`` of one checkpoint directory."""
-        missing = [f for f in ("model.pt", "optimizer.pt", "rng.pt", "trainer_state.json") if not (path / f).is_file()]
-        if missing:
-            raise FileNotFoundError(f"checkpoint {path} is incomplete: missing {missing}")
-        trainer_state = json.loads((path / "trainer_state.json").read_text())
-        trainer_state["rng"] = torch.load(path / "rng.pt", weights_only=False)
-        return (torch.load(path / "model.pt", weights_only=True), torch.load(path / "optimizer.pt", weights_only=False),
-                trainer_state)
+    def read_trainer_state(path: Path) -> dict[str, Any]:
+        """The shared part of a checkpoint, with a clear error for an incomplete or old-format directory."""
+        state_file = path / TRAINER_STATE
+        if not state_file.is_file() or not (path / "dcp" / ".metadata").is_file():
+            raise FileNotFoundError(f"checkpoint {path} is incomplete: it needs {TRAINER_STATE} and dcp/.metadata")
+        state = json.loads(state_file.read_text())
+        if state.get("format") != FORMAT:
+            raise ValueError(f"checkpoint {path} has format {state.get('format')!r}, this trainer reads {FORMAT!r} "
+                             f"(sharded DCP); export it with the version that wrote it, or start a new run")
+        return state
+
+    @staticmethod
+    def check_world_size(path: Path, world: int) -> dict[str, Any]:
+        """Refuse, before any step, to resume on another number of ranks (each rank's data position is its own)."""
+        state = CheckpointManager.read_trainer_state(path)
+        if state["world_size"] != world:
+            raise ValueError(
+                f"checkpoint {path} was written by {state['world_size']} ranks and this run has {world}: each rank "
+                f"resumes its own slice of the data stream, which another world size would change. Resume with "
+                f"{state['world_size']} ranks (torchrun --nnodes x --nproc_per_node = {state['world_size']}), or "
+                f"export the checkpoint (scripts/export_hf.py) and start a new run from it with --pretrained_checkpoint")
+        return state
+
+    @staticmethod
+    def load(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer | None,
+             device: torch.device | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Load this rank's shards into ``model`` / ``optimizer`` and restore its RNG (collective).
+
+        Returns ``(trainer_state, rank_state)``; the caller restores the scheduler and the data stream from them.
+        """
+        trainer_state = CheckpointManager.check_world_size(path, world_size())
+        trainable_only = trainer_state["trainable_only"]
+        state = model_optimizer_state(model, optimizer, trainable_only)
+        dcp.load(state, checkpoint_id=str(path / "dcp"))
+        set_model_state_dict(model, state["model"], options=StateDictOptions(strict=not trainable_only,
+                                                                             ignore_frozen_params=trainable_only))
+        if optimizer is not None:
+            set_optimizer_state_dict(model, optimizer, state["optim"],
+                                     options=StateDictOptions(ignore_frozen_params=trainable_only))
+        me = rank()
+        rank_state = json.loads((path / f"rank-{me:05d}.json").read_text())
+        set_rng_state(rank_state.pop("rng"), load_tensors(path / f"rank-{me:05d}.pt"), device)
+        return trainer_state, rank_state

@@ -13,17 +13,12 @@ from typing import Iterator
 
 import torch
 import torch.nn as nn
-from torch.distributed.checkpoint.state_dict import (
-    StateDictOptions,
-    get_model_state_dict,
-    get_optimizer_state_dict,
-    set_model_state_dict,
-    set_optimizer_state_dict,
-)
 from torch.distributed.device_mesh import init_device_mesh
 from torch.distributed.fsdp import FSDPModule, MixedPrecisionPolicy, fully_shard
 from timm.models.vision_transformer import Block
 from transformers.models.llama.modeling_llama import LlamaDecoderLayer
+
+from prismatic.training.stages import unused_modules
 
 SHARDING = ("fsdp-full-shard", "fsdp-shard-grad-op")
 
@@ -54,7 +49,12 @@ class FSDPStrategy:
             reduce_dtype=torch.float32 if self.reduce_in_full_precision else None,
         )
         reshard = self.sharding == "fsdp-full-shard"
+        # A unit the forward never runs is never gathered, and FSDP's post-backward then fails on it (with gradient
+        # accumulation, on its missing unsharded parameter): unused blocks stay in the root unit.
+        unused = {id(m) for m in unused_modules(model)}
         for module in model.modules():
+            if id(module) in unused:
+                continue
             if isinstance(module, (Block, LlamaDecoderLayer)) or _is_projector(module):
                 fully_shard(module, mesh=mesh, mp_policy=mp, reshard_after_forward=reshard)
         fully_shard(model, mesh=mesh, mp_policy=mp, reshard_after_forward=reshard)
@@ -76,26 +76,3 @@ class FSDPStrategy:
 
 def _is_projector(module: nn.Module) -> bool:
     return type(module).__name__.endswith("Projector")
-
-
-def full_model_state_dict(model: nn.Module, trainable_only: bool = False) -> dict[str, torch.Tensor]:
-    """Gathered, CPU-offloaded model state (collective: every rank must call it; rank 0 gets the tensors)."""
-    state = get_model_state_dict(model, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
-    if trainable_only:
-        names = {n for n, p in model.named_parameters() if p.requires_grad}
-        state = {k: v for k, v in state.items() if k in names}
-    return state
-
-
-def full_optimizer_state_dict(model: nn.Module, optimizer: torch.optim.Optimizer) -> dict:
-    return get_optimizer_state_dict(model, optimizer, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
-
-
-def load_full_state(model: nn.Module, optimizer: torch.optim.Optimizer | None, model_state: dict,
-                    optim_state: dict | None, strict: bool = True) -> None:
-    """Scatter full state dicts (as saved by the functions above) into a sharded model and optimizer."""
-    options = StateDictOptions(full_state_dict=True, strict=strict)
-    set_model_state_dict(model, model_state, options=options)
-    if optimizer is not None and optim_state is not None:
-        # Parameters that never receive a gradient (the unused last ViT block) have no optimizer state to restore.
-        set_optimizer_state_dict(model, optimizer, optim_state, options=StateDictOptions(full_state_dict=True, strict=False))

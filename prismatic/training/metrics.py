@@ -1,5 +1,12 @@
-"""Training metrics: action-token accuracy and L1 of decoded actions (SPEC §1), overall and per dataset, and the
-sinks they go to (a JSONL file in the run directory, wandb, a progress bar)."""
+"""Training metrics: loss, action-token accuracy and L1 of decoded actions (SPEC §1), overall and per dataset,
+and the sinks they go to (a JSONL file in the run directory, wandb).
+
+Every rank reduces the same tensor. :class:`ActionMetrics` keeps, on the device, one row of sums per dataset of the
+mixture (the key set is fixed at start, whichever datasets a rank happens to see) plus one row for all of them; an
+optimizer step adds its micro-batches into it and :meth:`ActionMetrics.reduce` all-reduces the rows once and reads
+them to the host once. Means are ratios of global sums, so a dataset's accuracy weighs each rank and micro-batch by
+how many of its action tokens that rank saw, and a dataset absent from a whole step is left out of that step's log.
+"""
 
 from __future__ import annotations
 
@@ -9,37 +16,95 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import torch
+import torch.distributed as dist
 
 from prismatic.vla.action_tokenizer import ActionTokenizer
+
+IGNORE_INDEX = -100
+
+#: the columns of one row of sums
+COLUMNS = ("loss_sum", "supervised", "action_tokens", "correct", "l1_sum", "samples")
+
+
+class ActionMetrics:
+    """Sums of one optimizer step's metrics, per dataset, on the device; reduced across ranks in one collective."""
+
+    def __init__(self, dataset_names: Sequence[str], action_tokenizer: ActionTokenizer, device: torch.device) -> None:
+        self.names = sorted(set(dataset_names))
+        self.index = {name: i for i, name in enumerate(self.names)}
+        self.tok = action_tokenizer
+        self.centers = torch.as_tensor(action_tokenizer.bin_centers, dtype=torch.float64, device=device)
+        self.sums = torch.zeros(len(self.names) + 1, len(COLUMNS), dtype=torch.float64, device=device)
+
+    def dataset_ids(self, dataset_names: Sequence[str]) -> torch.Tensor:
+        """The row of each sample's dataset (a clear error for a dataset that is not in the mixture)."""
+        unknown = sorted(set(dataset_names) - set(self.index))
+        if unknown:
+            raise ValueError(f"batch holds datasets {unknown} that are not in the mixture {self.names}")
+        return torch.tensor([self.index[n] for n in dataset_names], dtype=torch.long)
+
+    def _decode(self, ids: torch.Tensor) -> torch.Tensor:
+        return self.centers[(self.tok.vocab_size - ids - 1).clamp(0, self.centers.numel() - 1)]
+
+    @torch.no_grad()
+    def add(self, logits: torch.Tensor, labels: torch.Tensor, dataset_ids: torch.Tensor,
+            loss_sum: torch.Tensor | None = None) -> None:
+        """Add one micro-batch: ``logits`` ``[B, L, V]``, ``labels`` ``[B, L]`` (position t predicts label t+1),
+        each sample's dataset row, and the micro-batch's summed token cross-entropy (counted in the overall row)."""
+        preds = logits[:, :-1].argmax(dim=-1)
+        gt = labels[:, 1:]
+        mask = (gt > self.tok.action_token_begin_idx) & (gt < self.tok.vocab_size)
+        per_sample = torch.stack([
+            torch.zeros(gt.shape[0], dtype=torch.float64, device=gt.device),
+            (gt != IGNORE_INDEX).sum(1).double(),
+            mask.sum(1).double(),
+            ((preds == gt) & mask).sum(1).double(),
+            torch.where(mask, (self._decode(preds) - self._decode(gt)).abs(), 0.0).sum(1),
+            torch.ones(gt.shape[0], dtype=torch.float64, device=gt.device),
+        ], dim=1).to(self.sums.device)
+        self.sums[:-1].index_add_(0, dataset_ids.to(self.sums.device), per_sample)
+        self.sums[-1] += per_sample.sum(0)
+        if loss_sum is not None:
+            self.sums[-1, 0] += loss_sum.detach().double()
+
+    def reduce(self, across_ranks: bool = True) -> dict[str, float]:
+        """All-reduce the sums (a collective when ``across_ranks``: every rank calls it), read them to the host
+        once, and reset.
+
+        Returns ``loss`` (mean over supervised tokens, when losses were added), ``action_accuracy``, ``l1_loss``,
+        ``samples`` and, for each dataset present in the step, ``{name}/action_accuracy``, ``{name}/l1_loss``
+        and ``{name}/samples``.
+        """
+        sums = self.sums.clone()
+        self.sums.zero_()
+        if across_ranks and dist.is_initialized() and dist.get_world_size() > 1:
+            dist.all_reduce(sums, op=dist.ReduceOp.SUM)
+        table = sums.tolist()  # the one host sync of the step
+        loss_sum, supervised, tokens, correct, l1, samples = table[-1]
+        out: dict[str, float] = {"samples": samples}
+        if supervised and loss_sum:
+            out["loss"] = loss_sum / supervised
+        if tokens:
+            out.update(action_accuracy=correct / tokens, l1_loss=l1 / tokens)
+        for name, (_, _, n_tok, n_correct, l1_sum, n_samples) in zip(self.names, table):
+            if n_tok:
+                out[f"{name}/action_accuracy"] = n_correct / n_tok
+                out[f"{name}/l1_loss"] = l1_sum / n_tok
+                out[f"{name}/samples"] = n_samples
+        return out
 
 
 @torch.no_grad()
 def action_metrics(
     logits: torch.Tensor, labels: torch.Tensor, action_tokenizer: ActionTokenizer, dataset_names: Sequence[str] = ()
 ) -> dict[str, float]:
-    """Accuracy of argmax predictions and mean |decoded pred - decoded label| on action-token positions.
-
-    ``logits`` / ``labels`` are the model's multimodal outputs (``[B, L, V]`` / ``[B, L]``); position t predicts
-    label t+1. Per-dataset values are keyed ``{name}/action_accuracy`` and ``{name}/l1_loss``.
-    """
-    preds = logits[:, :-1].argmax(dim=-1)
-    gt = labels[:, 1:]
-    mask = (gt > action_tokenizer.action_token_begin_idx) & (gt < action_tokenizer.vocab_size)
-    out = _accuracy_and_l1(preds, gt, mask, action_tokenizer)
-    for name in sorted(set(dataset_names)) if len(set(dataset_names)) > 1 else []:
-        rows = torch.tensor([n == name for n in dataset_names], device=mask.device)
-        for key, value in _accuracy_and_l1(preds, gt, mask & rows[:, None], action_tokenizer).items():
-            out[f"{name}/{key}"] = value
-    return out
-
-
-def _accuracy_and_l1(preds: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, tok: ActionTokenizer) -> dict[str, float]:
-    n = int(mask.sum())
-    if n == 0:
-        return {}
-    accuracy = (preds[mask] == gt[mask]).float().mean().item()
-    l1 = (torch.from_numpy(tok.decode(preds[mask].cpu().numpy())) - torch.from_numpy(tok.decode(gt[mask].cpu().numpy())))
-    return {"action_accuracy": accuracy, "l1_loss": l1.abs().mean().item()}
+    """One batch's accuracy and L1 in this process (no collective); per dataset when it holds several."""
+    names = list(dataset_names) or ["all"] * logits.shape[0]
+    acc = ActionMetrics(names, action_tokenizer, logits.device)
+    acc.add(logits, labels, acc.dataset_ids(names))
+    out = acc.reduce(across_ranks=False)
+    out.pop("samples")
+    return {k: v for k, v in out.items() if "/" not in k or len(acc.names) > 1 and not k.endswith("/samples")}
 
 
 class MetricsLogger:

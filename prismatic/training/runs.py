@@ -1,5 +1,4 @@
-"""Run directories and the pieces of a training run that are not the loop itself: building the model (from a
-named config or a checkpoint), the resume checks, and exporting a run to the released HF layout."""
+"""Run directories: the saved run config, the resume checks, and exporting a run to the released HF layout."""
 
 from __future__ import annotations
 
@@ -11,43 +10,20 @@ from typing import Any
 
 import torch
 
-from prismatic.conf.models import ModelConfig
+import torch.distributed.checkpoint as dcp
+from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict, set_model_state_dict
+
 from prismatic.conf.vla import VLAConfig
 from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
-from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
-from prismatic.models.processing_prismatic import PrismaticProcessor
-from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
+from prismatic.models.materialize import build_vla
 from prismatic.training.checkpointing import CheckpointManager
-from prismatic.training.stages import LoRAConfig, apply_stage
+from prismatic.training.model_init import parse_dtype, reset_nonpersistent_buffers, starting_config, with_stage
 
 _log = logging.getLogger(__name__)
 
 RUN_CONFIG = "run_config.json"
 #: VLA fields a resumed run may change (they only decide when to stop or how often to save)
 RESUMABLE_CHANGES = {"max_steps", "epochs", "target_action_accuracy", "accuracy_window"}
-
-
-def build_model(vla: VLAConfig, pretrained_checkpoint: Path | None, tokenizer_path: str | None = None,
-                quantize_4bit: bool = False) -> tuple[OpenVLAForActionPrediction, PrismaticProcessor]:
-    """The starting model: a released-layout checkpoint when given, else ``vla.base_vlm`` with random weights."""
-    if pretrained_checkpoint is not None:
-        kwargs: dict[str, Any] = {}
-        if quantize_4bit:
-            from transformers import BitsAndBytesConfig
-
-            kwargs = {"quantization_config": BitsAndBytesConfig(load_in_4bit=True, bnb_4bit_compute_dtype=torch.bfloat16),
-                      "device_map": {"": torch.cuda.current_device()}}
-        model, processor = load_checkpoint(pretrained_checkpoint, dtype=torch.float32, **kwargs)
-        return model, processor
-    model_cfg = ModelConfig.named(vla.base_vlm)
-    tokenizer = build_tokenizer(model_cfg, tokenizer_path)
-    config = vla_config(model_cfg, norm_stats={}, tokenizer=tokenizer)
-    _log.warning("no --pretrained_checkpoint: %s starts from random weights", vla.base_vlm)
-    return build_vla(config), build_processor(config, tokenizer)
-
-
-def lora_config(vla: VLAConfig) -> LoRAConfig:
-    return LoRAConfig(rank=vla.lora_rank, alpha=vla.lora_alpha, dropout=vla.lora_dropout)
 
 
 def save_run_config(run_dir: Path, cfg: Any) -> None:
@@ -72,23 +48,40 @@ def check_resume_compatible(run_dir: Path, cfg: Any) -> None:
                          f"start a new --run_id or restore these values")
 
 
-def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, overwrite: bool = False) -> Path:
-    """The latest (or given) checkpoint of ``run_dir`` as a released-layout directory, LoRA merged."""
+def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, overwrite: bool = False,
+               dtype: str = "bf16") -> Path:
+    """The latest (or given) sharded checkpoint of ``run_dir`` as a released-layout directory in ``dtype``, LoRA
+    merged. Holds one copy of the model: a skeleton allocated in ``dtype`` that DCP fills in place (with the
+    starting checkpoint's frozen base under it when the run saved only its adapters)."""
     saved = json.loads((run_dir / RUN_CONFIG).read_text())
     vla = VLAConfig.named(saved["vla"]["vla_id"])
     vla = dataclasses.replace(vla, **{k: v for k, v in saved["vla"].items() if k != "vla_id"})
     checkpoint = checkpoint or CheckpointManager(run_dir).latest()
     if checkpoint is None:
         raise FileNotFoundError(f"{run_dir} has no complete checkpoint under checkpoints/ to export")
+    state = CheckpointManager.read_trainer_state(checkpoint)
+    out_dtype = parse_dtype(dtype) or torch.float32
     pretrained = Path(saved["pretrained_checkpoint"]) if saved.get("pretrained_checkpoint") else None
-    model, processor = build_model(vla, pretrained, saved.get("tokenizer_path"))
-    model = apply_stage(model, vla.stage, lora_config(vla))
-    state = torch.load(checkpoint / "model.pt", weights_only=True)
-    missing, unexpected = model.load_state_dict(state, strict=vla.stage != "lora")
-    if unexpected:
-        raise ValueError(f"checkpoint {checkpoint} does not match the model: unexpected keys {unexpected[:5]}")
+    config, processor = starting_config(vla, pretrained, saved.get("tokenizer_path"))
+    if state["trainable_only"]:
+        if pretrained is None:
+            raise ValueError(f"{checkpoint} holds only trainable weights but the run names no pretrained_checkpoint")
+        model, _ = load_checkpoint(pretrained, dtype=out_dtype)
+        model = with_stage(model, vla, out_dtype)
+    else:
+        model = with_stage(build_vla(config, device="meta"), vla, out_dtype)
+        model.to_empty(device="cpu")
+        reset_nonpersistent_buffers(model, torch.device("cpu"))
+    options = StateDictOptions(ignore_frozen_params=state["trainable_only"])
+    weights = {"model": get_model_state_dict(model, options=options)}
+    dcp.load(weights, checkpoint_id=str(checkpoint / "dcp"), no_dist=True)  # this process alone, even inside a group
+    set_model_state_dict(model, weights["model"], options=StateDictOptions(strict=not state["trainable_only"],
+                                                                           ignore_frozen_params=state["trainable_only"]))
+    del weights
     if vla.stage == "lora":
         model = model.merge_and_unload()
+    model = model.to(out_dtype)
+    model.config.dtype = out_dtype
     stats = json.loads((run_dir / "dataset_statistics.json").read_text())
     model.norm_stats = {**model.norm_stats, **stats}
     model.config.norm_stats = model.norm_stats

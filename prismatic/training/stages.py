@@ -64,6 +64,32 @@ def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) ->
     return model
 
 
+def unused_modules(model: nn.Module) -> list[nn.Module]:
+    """Modules the VLA's forward never runs: in each timm ViT the last block (features come from the
+    second-to-last, SPEC §1), the final norm and the pooling / classifier head. Kept for the checkpoint format."""
+    from timm.models.vision_transformer import VisionTransformer
+
+    out: list[nn.Module] = []
+    for module in model.modules():
+        if isinstance(module, VisionTransformer):
+            out.append(module.blocks[-1])
+            out.extend(m for m in (module.norm, module.fc_norm, getattr(module, "attn_pool", None), module.head)
+                       if isinstance(m, nn.Module))
+    return out
+
+
+def freeze_unused_parameters(model: nn.Module) -> int:
+    """Freeze the parameters of :func:`unused_modules` (they never get a gradient, so an optimizer would hold
+    no state for them and a sharded checkpoint could not be matched); returns how many were frozen."""
+    n = 0
+    for module in unused_modules(model):
+        for p in module.parameters():
+            if p.requires_grad:
+                p.requires_grad_(False)
+                n += p.numel()
+    return n
+
+
 def count_parameters(model: nn.Module) -> tuple[int, int]:
     """``(total, trainable)``; LoRA models count the base weights plus adapters in ``total``."""
     total = sum(p.numel() for p in model.parameters())

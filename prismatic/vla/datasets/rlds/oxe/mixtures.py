@@ -49,6 +49,8 @@ _LIBERO_SUITES = ["libero_spatial_no_noops", "libero_object_no_noops", "libero_g
 
 OXE_MIXTURES: dict[str, list[tuple[str, float]]] = {
     "bridge": [("bridge_orig", 1.0)],
+    # Two datasets of different layouts (the tiny CPU mixture of the multi-rank tests and the README's torchrun example)
+    "bridge_fractal": [("bridge_orig", 1.0), ("fractal20220817_data", 1.0)],
     "oxe_magic_soup": _MAGIC_SOUP,
     "oxe_magic_soup_plus": _MAGIC_SOUP + _PLUS_DATASETS + [("droid", 0.06)],
     "oxe_magic_soup_plus_minus": [

@@ -13,19 +13,19 @@ import numpy as np
 import pytest
 from tiny_models import random_image
 
+from repo_scripts import free_port
+
+from prismatic.conf.vla import VLAConfig
+from prismatic.training.train import TrainConfig, train
+from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "vla_scripts"))
-from train import TrainConfig, train  # noqa: E402
-
-from repo_scripts import free_port, load_script  # noqa: E402
-
-from prismatic.conf.vla import VLAConfig  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def bridge_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bridge")
-    load_script("scripts/make_tiny_rlds.py").write_tiny_datasets(out, episodes=6, steps=8, size=64, seed=0)
+    write_tiny_datasets(out, episodes=6, steps=8, size=64, seed=0)
     return out
 
 
@@ -71,7 +71,7 @@ def test_resume_continues_exactly(bridge_dir, tmp_path) -> None:
 
 def test_memorizes_a_tiny_dataset(tmp_path) -> None:
     data = tmp_path / "one"
-    load_script("scripts/make_tiny_rlds.py").write_tiny_datasets(data, episodes=2, steps=6, size=64, seed=3)
+    write_tiny_datasets(data, episodes=2, steps=6, size=64, seed=3)
     cfg = tiny_cfg(data, tmp_path, "memorize", max_steps=400, learning_rate=3e-3, target_action_accuracy=0.95,
                    accuracy_window=5)
     rows = metrics(train(cfg))
@@ -91,8 +91,9 @@ def test_config_errors(bridge_dir, tmp_path) -> None:
         train(tiny_cfg(bridge_dir, tmp_path, "once", max_steps=2))
 
 
-@pytest.mark.parametrize("vla_type", ["tiny+mx-tiny-bridge", "tiny+lora-tiny-bridge"])
-def test_torchrun_two_cpu_ranks(vla_type: str, bridge_dir, tmp_path) -> None:
+@pytest.mark.parametrize("vla_type", ["tiny+lora-tiny-bridge"])
+def test_torchrun_two_cpu_ranks_lora_from_random_weights(vla_type: str, bridge_dir, tmp_path) -> None:
+    """LoRA on a random base saves the base too (there is no checkpoint to re-read it from); the export merges."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port", str(free_port()),
            str(ROOT / "vla_scripts/train.py"), "--vla.type", vla_type, "--vla.per_device_batch_size", "4",
            "--vla.max_steps", "3", "--save_interval", "2", "--data_root_dir", str(bridge_dir), "--run_root_dir",

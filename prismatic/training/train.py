@@ -1,0 +1,241 @@
+"""Train a VLA: pretraining on an OXE mixture, full fine-tuning or LoRA, all through FSDP2, resumable exactly.
+
+The command line is ``vla_scripts/train.py`` (``torchrun --nproc_per_node N vla_scripts/train.py --vla.type ...``);
+this module is the run from top to bottom: start-up (model shards, data stream), the loop (accumulate, clip, step,
+log, save) and the end (export).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from prismatic.conf.vla import VLAConfig
+from prismatic.training import distributed
+from prismatic.training.checkpointing import CheckpointManager
+from prismatic.training.distributed import DistributedContext
+from prismatic.training.fsdp import FSDPStrategy
+from prismatic.training.metrics import ActionMetrics, MetricsLogger
+from prismatic.training.model_init import build_quantized_model, build_sharded_model
+from prismatic.training.optim import build_optimizer, build_scheduler
+from prismatic.training.runs import check_resume_compatible, export_run, save_run_config
+from prismatic.training.stages import count_parameters
+from prismatic.vla.datasets import PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
+from prismatic.vla.datasets.normalization import save_dataset_statistics
+
+_log = logging.getLogger("train")
+IGNORE_INDEX = -100
+
+
+@dataclass
+class TrainConfig:
+    vla: VLAConfig = field(default_factory=lambda: VLAConfig.named("tiny+mx-tiny-bridge"))
+    data_root_dir: Path = Path("datasets/open-x-embodiment")
+    run_root_dir: Path = Path("runs")
+    run_id: str | None = None
+    #: a VLA directory in the released HF layout (ours or openvla/openvla-7b) to start from
+    pretrained_checkpoint: Path | None = None
+    #: a Prismatic VLM checkpoint (prismatic-vlms layout) to start the VLA from (projector + LLM [+ vision])
+    pretrained_vlm: Path | None = None
+    tokenizer_path: str | None = None
+    #: modules (dotted names or .py paths) that register user datasets / mixtures
+    dataset_modules: list[str] = field(default_factory=list)
+    resume: bool = False
+    #: tf.data threads for reading, trajectory and frame transforms (each; split across datasets by weight)
+    data_threads: int = 8
+    #: torch intra-op threads on the CPU (default: half the cores, leaving the rest to tf.data: oversubscribed
+    #: OpenMP threads made CPU steps 10x slower here)
+    torch_threads: int | None = None
+    save_interval: int = 2500
+    keep_last_checkpoints: int = 2
+    export_at_end: bool = True
+    #: dtype of the exported model (the release ships bf16)
+    export_dtype: str = "bf16"
+    seed: int = 7
+    wandb: bool = True
+    wandb_project: str = "openvla"
+    wandb_entity: str | None = None
+
+
+def gradient_accumulation(vla: VLAConfig, world_size: int) -> int:
+    """Global batch = per-device batch x world size x accumulation steps."""
+    per_step = vla.per_device_batch_size * world_size
+    if vla.global_batch_size % per_step:
+        raise ValueError(f"global_batch_size={vla.global_batch_size} is not divisible by per_device_batch_size="
+                         f"{vla.per_device_batch_size} x world_size={world_size}; change one of them")
+    return vla.global_batch_size // per_step
+
+
+def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, micro_batches: Sequence[dict[str, Any]],
+                   metrics: ActionMetrics, strategy: FSDPStrategy, device: torch.device, max_grad_norm: float,
+                   world_size: int) -> torch.Tensor:
+    """One optimizer step over ``micro_batches``; returns the gradient norm before clipping.
+
+    The loss is the sum of token cross-entropies over all micro-batches of all ranks divided by their total number
+    of supervised tokens, so any split of the same samples into ranks and micro-batches gives the same gradient as
+    one big batch. (FSDP averages gradients over ranks, hence the ``world_size`` factor.)
+    """
+    supervised = torch.stack([(b["labels"] != IGNORE_INDEX).sum() for b in micro_batches]).sum().to(device).double()
+    if world_size > 1:
+        torch.distributed.all_reduce(supervised)
+    per_rank = (supervised / world_size).float()
+    for i, batch in enumerate(micro_batches):
+        with strategy.no_gradient_sync(model, enabled=i < len(micro_batches) - 1):
+            out = model(input_ids=batch["input_ids"].to(device), attention_mask=batch["attention_mask"].to(device),
+                        pixel_values=batch["pixel_values"].to(device), labels=batch["labels"].to(device),
+                        num_items_in_batch=per_rank)
+            out.loss.backward()
+        metrics.add(out.logits, out.labels, batch["dataset_ids"], loss_sum=out.loss.detach() * per_rank)
+    grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], max_grad_norm)
+    optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    return grad_norm.full_tensor() if hasattr(grad_norm, "full_tensor") else grad_norm
+
+
+def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, processor: Any, image_size: int,
+                  ctx: DistributedContext) -> RLDSDataset:
+    """This rank's data stream. Rank 0 goes first, so on a cache miss only it computes the statistics; the other
+    ranks wait at a barrier and then read its cache."""
+
+    def make() -> RLDSDataset:
+        return RLDSDataset(
+            cfg.data_root_dir, vla.data_mix,
+            RLDSBatchTransform(action_tokenizer, processor.tokenizer, processor.image_processor.transform),
+            resize_resolution=(image_size, image_size), shuffle_buffer_size=vla.shuffle_buffer_size, train=True,
+            image_aug=vla.image_aug, seed=cfg.seed, dataset_modules=cfg.dataset_modules,
+            traj_read_threads=cfg.data_threads, traj_transform_threads=cfg.data_threads,
+            frame_transform_threads=cfg.data_threads, prefetch=max(2, cfg.data_threads),
+        )
+
+    if ctx.is_main:
+        dataset = make()
+        distributed.barrier()
+    else:
+        distributed.barrier()
+        dataset = make()
+    return dataset
+
+
+def micro_batch_stream(dataset: RLDSDataset, vla: VLAConfig, processor: Any, metrics: ActionMetrics
+                       ) -> Iterator[dict[str, Any]]:
+    collator = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)
+    for batch in DataLoader(dataset, batch_size=vla.per_device_batch_size, collate_fn=collator, num_workers=0):
+        batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
+        yield batch
+
+
+def train(cfg: TrainConfig) -> Path:
+    ctx = distributed.init_distributed()
+    if ctx.device.type == "cpu":
+        torch.set_num_threads(cfg.torch_threads or max(1, (os.cpu_count() or 2) // 2))
+    vla = cfg.vla
+    run_id = cfg.run_id or f"{vla.vla_id}+{vla.stage}+x{cfg.seed}"
+    run_dir = cfg.run_root_dir / run_id
+    ckpts = CheckpointManager(run_dir, cfg.keep_last_checkpoints)
+    if cfg.resume:
+        check_resume_compatible(run_dir, cfg)
+        if ckpts.latest() is None:
+            raise FileNotFoundError(f"--resume: {run_dir} has no complete checkpoint under checkpoints/")
+        CheckpointManager.check_world_size(ckpts.latest(), ctx.world_size)  # before any model or data work
+    elif ckpts.latest() is not None:
+        raise FileExistsError(f"{run_dir} already has checkpoints: pass --resume to continue it or choose a new --run_id")
+    accumulation = gradient_accumulation(vla, ctx.world_size)
+    if ctx.world_size != vla.expected_world_size and ctx.is_main:
+        _log.warning("world size %d differs from the experiment's %d; accumulating %d micro-batches per step",
+                     ctx.world_size, vla.expected_world_size, accumulation)
+
+    # === Start-up: the model's shards on every rank, the data stream of this rank ===
+    torch.manual_seed(cfg.seed)
+    strategy = FSDPStrategy(vla.train_strategy, vla.enable_mixed_precision_training, vla.reduce_in_full_precision,
+                            vla.enable_gradient_checkpointing)
+    if vla.quantize_4bit:
+        model, processor = build_quantized_model(vla, cfg.pretrained_checkpoint, ctx.world_size)
+        model = strategy.shard(model, ctx.device, ctx.world_size)
+    else:
+        pretrained = {"vision_weights": vla.vision_weights, "llm_weights": vla.llm_weights,
+                      "pretrained_vlm": cfg.pretrained_vlm}
+        model, processor, _ = build_sharded_model(
+            vla, cfg.pretrained_checkpoint, cfg.tokenizer_path, lambda m: strategy.shard(m, ctx.device, ctx.world_size),
+            ctx.device, ctx.is_main, pretrained)
+    vla_model = model.get_base_model() if hasattr(model, "get_base_model") else model
+    dataset = build_dataset(cfg, vla, vla_model.action_tokenizer, processor, vla_model.config.image_sizes[0], ctx)
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        save_run_config(run_dir, cfg)
+        save_dataset_statistics(dataset.dataset_statistics, run_dir)
+    distributed.barrier()
+    n_total, n_trainable = count_parameters(model)
+    model.train()
+    optimizer = build_optimizer(model, vla.learning_rate, vla.weight_decay)
+    steps_per_epoch = math.ceil(len(dataset) / vla.global_batch_size)
+    max_steps = vla.max_steps if vla.max_steps is not None else vla.epochs * steps_per_epoch
+    scheduler = build_scheduler(optimizer, vla.lr_schedule, vla.warmup_steps, max_steps)
+    metrics = ActionMetrics(list(dataset.dataset_statistics), vla_model.action_tokenizer, ctx.device)
+
+    step = 0
+    if cfg.resume:
+        ckpts.remove_partial()
+        trainer_state, rank_state = CheckpointManager.load(ckpts.latest(), model, optimizer, ctx.device)
+        scheduler.load_state_dict(trainer_state["scheduler"])
+        dataset.load_state_dict(rank_state["data"])
+        step = trainer_state["step"]
+    logger = MetricsLogger(run_dir, dataclasses.asdict(cfg), cfg.wandb, cfg.wandb_project, cfg.wandb_entity, run_id,
+                           ctx.is_main, cfg.resume)
+    logger.truncate_after(step)
+    if ctx.is_main:
+        _log.info("%s: %d params, %d trainable; %d steps of %d (%d ranks x %d x %d accumulation)", run_id, n_total,
+                  n_trainable, max_steps, vla.global_batch_size, ctx.world_size, vla.per_device_batch_size, accumulation)
+
+    # LoRA on a released checkpoint saves only what it trains; the frozen base is re-read from that checkpoint.
+    adapters_only = vla.stage == "lora" and cfg.pretrained_checkpoint is not None
+    batches = micro_batch_stream(dataset, vla, processor, metrics)
+    recent_accuracy: deque[float] = deque(maxlen=vla.accuracy_window)
+    progress = tqdm(total=max_steps, initial=step, desc=run_id, disable=not ctx.is_main)
+
+    # === The loop: accumulate micro-batches, clip, step, log, save ===
+    while step < max_steps:
+        t0 = time.perf_counter()
+        micro_batches = [next(batches) for _ in range(accumulation)]
+        grad_norm = optimizer_step(model, optimizer, micro_batches, metrics, strategy, ctx.device, vla.max_grad_norm,
+                                   ctx.world_size)
+        scheduler.step()
+        step += 1
+
+        row = metrics.reduce()  # one collective, one host sync
+        step_time = time.perf_counter() - t0
+        row.update(step=step, lr=scheduler.get_last_lr()[0], grad_norm=float(grad_norm), step_time=step_time,
+                   samples_per_sec=row["samples"] / step_time, epoch=step / steps_per_epoch)
+        logger.log(row)
+        progress.update(1)
+        progress.set_postfix(loss=f"{row['loss']:.4f}", acc=f"{row.get('action_accuracy', 0):.3f}")
+        recent_accuracy.append(row.get("action_accuracy", 0.0))
+
+        reached = (vla.target_action_accuracy is not None and len(recent_accuracy) == recent_accuracy.maxlen
+                   and sum(recent_accuracy) / len(recent_accuracy) >= vla.target_action_accuracy)
+        if step % cfg.save_interval == 0 or step == max_steps or reached:
+            ckpts.save(step, model, optimizer, {"scheduler": scheduler.state_dict(), "stage": vla.stage},
+                       {"data": dataset.state_dict()}, ctx.device, trainable_only=adapters_only)
+        if reached:
+            if ctx.is_main:
+                _log.info("action accuracy %.3f >= %.3f at step %d: stopping", recent_accuracy[-1],
+                          vla.target_action_accuracy, step)
+            break
+    progress.close()
+    logger.close()
+
+    if cfg.export_at_end and ctx.is_main:
+        export_run(run_dir, run_dir / "hf", overwrite=True, dtype=cfg.export_dtype)
+    distributed.barrier()
+    distributed.shutdown()
+    return run_dir
