@@ -192,7 +192,7 @@ def test_vision_wrong_inputs(tmp_path, tokenizer, tiny_vla_dir) -> None:
     with pytest.raises(ValueError, match="holds timm architecture 'vit_large_patch14_reg4_dinov2'"):
         load_vision_weights(model, [dino_file, tmp_path / "wrong_arch"])
     llama_dir, _ = tiny_llama_dir(model, tmp_path / "llama")
-    with pytest.raises(ValueError, match="--vision_weights expects .* an HF Llama directory; pass it as --llm_weights"):
+    with pytest.raises(ValueError, match=r"--vla\.vision_weights expects .* an HF Llama directory; pass it as --vla\.llm_weights"):
         load_vision_weights(model, [llama_dir, siglip_file])
     with pytest.raises(ValueError, match="is an HF openvla checkpoint .*; pass it as --pretrained_checkpoint"):
         load_vision_weights(model, [tiny_vla_dir, siglip_file])
@@ -241,7 +241,7 @@ def test_llm_wrong_inputs(tmp_path, tokenizer, tiny_vla_dir) -> None:
     with pytest.raises(ValueError, match=r"vocab_size 1344 \(dir\) vs base vocab 1280"):
         load_llm_weights(model, vocab)
     save_file(timm_vit(model, 0).state_dict(), tmp_path / "dino.safetensors")
-    with pytest.raises(ValueError, match="--llm_weights expects .* is a file; .* belongs in --vision_weights"):
+    with pytest.raises(ValueError, match=r"--vla\.llm_weights expects .* is a file; .* belongs in --vla\.vision_weights"):
         load_llm_weights(model, tmp_path / "dino.safetensors")
     with pytest.raises(ValueError, match="is an HF openvla checkpoint .*; pass it as --pretrained_checkpoint"):
         load_llm_weights(model, tiny_vla_dir)
@@ -249,7 +249,7 @@ def test_llm_wrong_inputs(tmp_path, tokenizer, tiny_vla_dir) -> None:
         load_llm_weights(model, write_prismatic(tmp_path / "prism", model))
     (tmp_path / "timm").mkdir()
     save_file(timm_vit(model, 0).state_dict(), tmp_path / "timm" / "model.safetensors")
-    with pytest.raises(ValueError, match="is a timm checkpoint folder; pass it as --vision_weights"):
+    with pytest.raises(ValueError, match=r"is a timm checkpoint folder; pass it as --vla\.vision_weights"):
         load_llm_weights(model, tmp_path / "timm")
     _, written = tiny_llama_dir(model, tmp_path / "full")
     no_weights = tmp_path / "no_weights"
@@ -307,7 +307,7 @@ def test_prismatic_vlm_wrong_inputs(tmp_path, tokenizer, tiny_vla_dir) -> None:
     with pytest.raises(ValueError, match="is an HF openvla checkpoint .*; pass it as --pretrained_checkpoint"):
         load_prismatic_vlm(model, tiny_vla_dir)
     llama_dir, _ = tiny_llama_dir(model, tmp_path / "llama")
-    with pytest.raises(ValueError, match="--pretrained_vlm expects .* an HF Llama directory; pass it as --llm_weights"):
+    with pytest.raises(ValueError, match=r"--pretrained_vlm expects .* an HF Llama directory; pass it as --vla\.llm_weights"):
         load_prismatic_vlm(model, llama_dir)
     align = tmp_path / "align"
     write_prismatic(align, model)
@@ -330,9 +330,9 @@ def test_initialize_pretrained_combinations(tmp_path, tokenizer) -> None:
     save_file(siglip.state_dict(), vision[1])
     before = snapshot(model)
 
-    with pytest.raises(ValueError, match="pass --pretrained_vlm or --llm_weights, not both"):
+    with pytest.raises(ValueError, match=r"pass --pretrained_vlm or --vla\.llm_weights, not both"):
         initialize_pretrained(model, llm_weights=llama_dir, pretrained_vlm=with_vision)
-    with pytest.raises(ValueError, match="holds a vision backbone: pass --pretrained_vlm alone, or drop --vision"):
+    with pytest.raises(ValueError, match="holds a vision backbone: pass --pretrained_vlm alone, or drop --vla.vision"):
         initialize_pretrained(model, vision_weights=vision, pretrained_vlm=with_vision)
     with pytest.raises(ValueError, match=r"got 1 path\(s\)"):
         initialize_pretrained(model, vision_weights=vision[:1], pretrained_vlm=without_vision)
