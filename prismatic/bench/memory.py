@@ -1,0 +1,686 @@
+"""Per-rank peak host (CPU RAM) and device (GPU) memory of the scale path, by arithmetic (``scripts/bench_memory.py``).
+
+Every number of the 7B tables is **arithmetic**: exact parameter counts of the named model built on the ``meta``
+device, with the training stage applied by the trainer's own functions (``apply_stage``,
+``freeze_unused_parameters``, ``training_dtypes``), times bytes per parameter of each tensor kind. Nothing of the
+7B was run. :func:`check_tiny` applies the same formulas to ``tiny-dinosiglip+tiny-llama`` (and a widened variant,
+whose weights stand out of a Python process's noise) and **measures** them: peak RSS deltas of rank 0's start-up in
+fresh subprocesses, and the bytes of a DCP checkpoint the trainer writes.
+
+Symbols: N all parameters (with LoRA: base + adapters), T trainable (after ``freeze_unused_parameters``: the last
+ViT block, final norms and heads of both towers never run and are frozen), F = N - T frozen, A LoRA adapter
+parameters (trainable), W ranks, t_max the largest tensor. B per-device batch, S LLM sequence (256 patches + about
+40 text tokens), H / I / L / V the LLM's hidden, MLP width, layers and vocabulary. GB = 1e9 bytes.
+
+Bytes per parameter, this design (``prismatic/training``):
+
+- trainable parameters: fp32 master weights (4), sharded 1/W;
+- frozen parameters: bf16 (2) under mixed precision when the start is the bf16 release (LoRA's base, the unused ViT
+  blocks), fp32 (4) when the start is a fresh fp32 build (pretraining from ``base_vlm``);
+- gradients: FSDP2 keeps sharded fp32 gradients (4) of trainable parameters only (reduce dtype fp32); with gradient
+  accumulation it keeps *unsharded* fp32 gradients between micro-batches (+ 4 T (1 - 1/W));
+- AdamW: two fp32 moments (8) per trainable parameter, plus a 4-byte step per tensor; the foreach step allocates one
+  more fp32 temporary of the rank's trainable shard (4 T / W) while activations are freed;
+- FSDP2 unsharded buffers during a step (``reshard_after_forward``): the root unit (embeddings, LM head, the towers'
+  patch embeddings and unused blocks) stays gathered in bf16 through forward and backward (2 B/param, + 2 for its
+  bf16 gradients if trainable); of the other units (one per ViT block, Llama layer, projector) the current and the
+  prefetched one are gathered (2 x 2 B/param of the largest unit) and one unit's gradients exist unsharded (bf16 2 +
+  fp32 reduce-scatter copy 4, trainable parameters only);
+- start-up: rank 0 holds the model in its training dtypes on the CPU (the trainer upcasts trainable parameters to
+  fp32 there, before the broadcast); other ranks hold a ``meta`` skeleton (0); ``broadcast_from_rank0`` sends one
+  tensor at a time, so each device holds its shards plus one full tensor in flight. A bf16 load memory-maps the
+  safetensors and the pages the upcast and the broadcast read stay mapped until start-up ends: + 2 N of page cache
+  in rank 0's RSS (clean, reclaimable; measured on the widened tiny model by ``check_tiny``);
+- save (DCP): every rank writes its own shards; DCP copies one tensor at a time to the host (about 10 MB ahead);
+  gradients are freed before the save; disk = model shards + AdamW shards (LoRA from a release: adapters only);
+- resume: the trainer runs the same start-up (rank 0 reads the starting weights again), then DCP reads each rank's
+  shards in place; reading the optimizer state first creates it (AdamW moments) with zero gradients (transient);
+- export: one process builds the skeleton in bf16 and DCP fills it (LoRA: the bf16 release plus fp32 adapters).
+
+The release's design, as issue 10 describes it (not run here): every rank loads the released checkpoint as fp32 on
+its CPU (``from_pretrained`` fp32, 4 N per rank, 8 ranks per node); the whole fp32 model moves to each GPU before
+FSDP wraps it; all parameters fp32 (16 N / W of state while training); a save gathers a full fp32
+``torch.save`` of the model (4 N) plus the full AdamW state (8 N) on rank 0; at resume every rank ``torch.load``-s
+both on top of the fp32 model; LoRA keeps the frozen base in fp32; export in fp32.
+
+Activations are **estimated separately** (bf16 compute, SDPA attention that stores no S x S matrix), bytes:
+
+- vision towers (not checkpointed: ``FSDPStrategy`` checkpoints only the Llama layers): per ViT block that runs,
+  (22 D + 4 M) x B x tokens (D width, M MLP width; 22 D counts LayerNorm inputs / outputs, qkv, attention output,
+  its reshaped copy and the LayerScale inputs; 4 M the GELU input and output);
+- projector: 2 x B x patches x sum(in + out) over its linear layers;
+- Llama with activation checkpointing: each layer's bf16 input, L x 2 B S H, plus one layer recomputed in the
+  backward, (30 H + 12 I) B S (26 H + 8 I saved by the forward: RMSNorm's fp32 upcasts, q / k / v after RoPE,
+  attention output, gate / up / SiLU / product; + 4 H + 4 I of its gradients);
+- LM head and loss over all S positions: 14 B S V at the start of the backward (bf16 logits 2, kept for the
+  metrics; fp32 log-softmax 4; its gradient and the logits' fp32 gradient 4 + 4);
+- peak = vision + projector + checkpoints + max(loss, one layer's recompute).
+
+Excluded: the CUDA context and allocator slack (about 0.5-2 GB a device), the Python / torch process (about 1 GB of
+host RSS a rank), the tf.data pipeline (its shuffle buffer of up to 256k samples a rank), pinned host copies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import gc
+import io
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+MODEL_7B = "prism-dinosiglip-224px+7b"
+TINY_MODEL = "tiny-dinosiglip+tiny-llama"
+#: the 8-GPU full fine-tuning experiment (global batch 256 = 8 ranks x 32, no accumulation)
+FULL_VLA = "prism-dinosiglip-224px+mx-bridge"
+#: the one-GPU LoRA experiment (r=32, batch 16, from the released checkpoint)
+LORA_VLA = "openvla-7b+lora-libero-spatial"
+TEXT_TOKENS = 40  # BOS + prompt + "▁" + 7 action tokens + EOS, about
+GB = 1e9
+#: ``tiny-wide``: the tiny model with its LLM widened so that the weights (about 0.4 GB fp32) stand out of the
+#: noise of a Python process's RSS
+WIDE_LLM = {"hidden_size": 1024, "intermediate_size": 2816, "num_hidden_layers": 8, "num_attention_heads": 8,
+            "num_key_value_heads": 8, "head_dim": 128}
+
+
+# === Counting the model on meta ===
+@dataclass(frozen=True)
+class Tower:
+    blocks_run: int  # the forward runs all but the last block
+    tokens: int  # patches + prefix (class, register) tokens
+    dim: int
+    mlp_dim: int
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """One model under one training stage, in the trainer's dtypes, counted on ``meta``."""
+
+    model_id: str
+    stage: str
+    frozen_dtype: str
+    total: int
+    vision: int
+    projector: int
+    llm: int
+    embed: int
+    lm_head: int
+    llm_layers: int
+    llm_layer: int
+    unused: int
+    trainable: int
+    trainable_bytes: int
+    trainable_tensors: int
+    frozen: int
+    frozen_bytes: int
+    adapters: int  # LoRA parameters, trainable and frozen (0 without LoRA)
+    largest_tensor: int
+    largest_tensor_bytes: int  # in its training dtype
+    #: bytes of the parameters a bf16 load cannot leave memory-mapped: trainable ones (upcast to fp32) and adapters
+    fresh_bytes: int
+    root_params: int
+    root_trainable: int
+    unit_params: int  # the largest FSDP unit other than the root
+    unit_trainable: int
+    hidden: int
+    intermediate: int
+    vocab: int
+    num_patches: int
+    towers: tuple[Tower, ...]
+    projector_widths: int  # sum(in + out) over the projector's linear layers
+
+    @property
+    def base(self) -> int:
+        return self.total - self.adapters
+
+    @property
+    def state_bytes(self) -> int:
+        return self.trainable_bytes + self.frozen_bytes
+
+
+def named_config(model_id: str) -> Any:
+    """The ``OpenVLAConfig`` of a named model, ``tiny-wide`` included (no tokenizer download)."""
+    from prismatic.conf.models import ModelConfig
+    from prismatic.models.materialize import build_tokenizer, vla_config
+
+    if model_id == "tiny-wide":
+        config = named_config(TINY_MODEL)
+        for key, value in WIDE_LLM.items():
+            setattr(config.text_config, key, value)
+        return config
+    model_cfg = ModelConfig.named(model_id)
+    from prismatic.models.backbones.llm.llama2 import get_llm_spec
+
+    tokenizer = build_tokenizer(model_cfg) if get_llm_spec(model_cfg.llm_backbone_id).tokenizer_path else None
+    return vla_config(model_cfg, tokenizer=tokenizer)
+
+
+def staged_model(config: Any, stage: str, lora_rank: int, frozen_dtype: Any, device: str = "meta") -> Any:
+    """The trainer's model under ``stage``: ``apply_stage``, ``freeze_unused_parameters``, ``training_dtypes``."""
+    from prismatic.models.materialize import build_vla
+    from prismatic.training.model_init import training_dtypes
+    from prismatic.training.stages import LoRAConfig, apply_stage, freeze_unused_parameters
+
+    model = apply_stage(build_vla(config, device=device), stage, LoRAConfig(rank=lora_rank))
+    freeze_unused_parameters(model)
+    training_dtypes(model, frozen_dtype)
+    return model
+
+
+def fsdp_units(model: Any) -> list[Any]:
+    """The modules ``FSDPStrategy.shard`` wraps as their own units (the rest is the root unit)."""
+    from timm.models.vision_transformer import Block
+    from transformers.models.llama.modeling_llama import LlamaDecoderLayer
+
+    from prismatic.training.fsdp import _is_projector
+    from prismatic.training.stages import unused_modules
+
+    unused = {id(m) for m in unused_modules(model)}
+    return [m for m in model.modules()
+            if id(m) not in unused and (isinstance(m, (Block, LlamaDecoderLayer)) or _is_projector(m))]
+
+
+def analyze(model_id: str, stage: str = "full", lora_rank: int = 32, frozen_dtype: str = "bf16",
+            config: Any = None) -> Analysis:
+    import torch
+
+    from prismatic.training.stages import unused_modules
+
+    dtype = {"bf16": torch.bfloat16, "fp32": torch.float32}[frozen_dtype]
+    config = config if config is not None else named_config(model_id)
+    model = staged_model(config, stage, lora_rank, dtype)
+    vla = model.get_base_model() if hasattr(model, "get_base_model") else model
+    params = list(model.named_parameters())
+
+    def n(module: Any) -> int:
+        return sum(p.numel() for p in module.parameters())
+
+    trainable = [p for _, p in params if p.requires_grad]
+    frozen = [p for _, p in params if not p.requires_grad]
+    largest = max((p for _, p in params), key=lambda p: p.numel())
+    units = fsdp_units(model)
+    in_unit = {id(p) for u in units for p in u.parameters()}
+    unit = max(units, key=n)
+    lm = vla.language_model
+    towers = []
+    for vit in (vla.vision_backbone.featurizer, getattr(vla.vision_backbone, "fused_featurizer", None)):
+        if vit is not None:
+            towers.append(Tower(len(vit.blocks) - 1, vit.patch_embed.num_patches + vit.num_prefix_tokens,
+                                vit.embed_dim, vit.blocks[0].mlp.fc1.out_features))
+    linears = [m for m in vla.projector.modules() if isinstance(m, torch.nn.Linear)]
+    text = config.text_config
+    return Analysis(
+        model_id=model_id, stage=stage, frozen_dtype=frozen_dtype,
+        total=sum(p.numel() for _, p in params),
+        vision=n(vla.vision_backbone), projector=n(vla.projector), llm=n(lm),
+        embed=n(lm.get_input_embeddings()), lm_head=n(lm.get_output_embeddings()),
+        llm_layers=len(lm.model.layers), llm_layer=n(lm.model.layers[0]),
+        unused=sum(n(m) for m in unused_modules(vla)),
+        trainable=sum(p.numel() for p in trainable),
+        trainable_bytes=sum(p.numel() * p.element_size() for p in trainable), trainable_tensors=len(trainable),
+        frozen=sum(p.numel() for p in frozen), frozen_bytes=sum(p.numel() * p.element_size() for p in frozen),
+        adapters=sum(p.numel() for name, p in params if "lora_" in name),
+        largest_tensor=largest.numel(), largest_tensor_bytes=largest.numel() * largest.element_size(),
+        fresh_bytes=sum(p.numel() * p.element_size() for name, p in params if p.requires_grad or "lora_" in name),
+        root_params=sum(p.numel() for _, p in params if id(p) not in in_unit),
+        root_trainable=sum(p.numel() for _, p in params if id(p) not in in_unit and p.requires_grad),
+        unit_params=n(unit), unit_trainable=sum(p.numel() for p in unit.parameters() if p.requires_grad),
+        hidden=text.hidden_size, intermediate=text.intermediate_size, vocab=text.vocab_size,
+        num_patches=vla.num_patches, towers=tuple(towers),
+        projector_widths=sum(m.in_features + m.out_features for m in linears),
+    )
+
+
+# === Formulas ===
+@dataclass(frozen=True)
+class Cell:
+    bytes: float
+    formula: str
+
+    def __str__(self) -> str:
+        return f"{self.bytes / GB:,.1f} ({self.formula})" if self.formula else f"{self.bytes / GB:,.1f}"
+
+
+def activations(a: Analysis, batch: int, seq: int) -> dict[str, float]:
+    """Activation bytes of one micro-batch (module docstring), by part, and their ``peak``."""
+    vision = sum(t.blocks_run * (22 * t.dim + 4 * t.mlp_dim) * batch * t.tokens for t in a.towers)
+    projector = 2 * batch * a.num_patches * a.projector_widths
+    checkpoints = a.llm_layers * 2 * batch * seq * a.hidden
+    recompute = (30 * a.hidden + 12 * a.intermediate) * batch * seq
+    loss = 14 * batch * seq * a.vocab
+    return {"vision": vision, "projector": projector, "checkpoints": checkpoints, "recompute": recompute,
+            "loss": loss, "peak": vision + projector + checkpoints + max(loss, recompute)}
+
+
+def fsdp_buffers(a: Analysis) -> float:
+    """Unsharded bytes FSDP2 holds during a step (module docstring)."""
+    root = 2 * a.root_params + 2 * a.root_trainable
+    unit = 2 * 2 * a.unit_params + 6 * a.unit_trainable
+    return root + unit
+
+
+def trainable_state(a: Analysis) -> float:
+    """Gradients (fp32) + AdamW moments (2 x fp32) + AdamW steps, all ranks together."""
+    return 4 * a.trainable + 8 * a.trainable + 4 * a.trainable_tensors
+
+
+def device_step(a: Analysis, world: int, batch: int, seq: int, accumulation: int = 1) -> dict[str, float]:
+    """Device bytes per rank during a training step of this design, by part, and the ``peak``."""
+    act = activations(a, batch, seq)
+    state = a.state_bytes / world + trainable_state(a) / world
+    accumulate = 4 * a.trainable * (1 - 1 / world) if accumulation > 1 else 0.0
+    backward = state + fsdp_buffers(a) + act["peak"] + accumulate
+    optimizer = state + 4 * a.trainable / world + 2 * batch * seq * a.vocab + accumulate
+    return {"state": state, "buffers": fsdp_buffers(a), "activations": act["peak"], "accumulation": accumulate,
+            "optimizer_step": optimizer, "peak": max(backward, optimizer)}
+
+
+def release_step(a: Analysis, world: int, batch: int, seq: int) -> float:
+    """Device bytes per rank at the peak of a full fine-tuning step of the release's design (all fp32: 16 N / W)."""
+    state = 16 * a.base / world
+    backward = state + fsdp_buffers(a) + activations(a, batch, seq)["peak"]
+    return max(backward, state + 4 * a.base / world + 2 * batch * seq * a.vocab)
+
+
+def checkpoint_bytes(a: Analysis, adapters_only: bool = False) -> float:
+    """Tensor bytes of one DCP checkpoint, all ranks together (model shards + AdamW moments and steps)."""
+    model = a.trainable_bytes if adapters_only else a.state_bytes
+    return model + 8 * a.trainable + 4 * a.trainable_tensors
+
+
+def rank0_startup(a: Analysis, source: str) -> dict[str, float]:
+    """Host bytes of rank 0's starting model, read in full (as the broadcast reads it): ``anon`` (allocated) and
+    ``file`` (pages of the memory-mapped safetensors: a bf16 load keeps the frozen tensors as views of the file,
+    which keeps the whole mapping, and every page the broadcast read, resident; clean page cache the kernel may
+    drop under pressure, but counted in the RSS), and the ``peak`` RSS (+ one tensor being converted)."""
+    if source == "fp32-build":
+        anon, file = a.state_bytes, 0.0
+    else:  # the bf16 release: trainable tensors are upcast copies, adapters are new, the rest stays mapped
+        anon, file = a.fresh_bytes, 2 * a.base
+    return {"anon": anon, "file": file, "peak": anon + file + a.largest_tensor_bytes}
+
+
+def _gb(v: float) -> str:
+    return f"{v / GB:,.1f}"
+
+
+@dataclass(frozen=True)
+class Row:
+    phase: str
+    cells: tuple[Cell | str, ...]
+
+
+def full_rows(a: Analysis, pre: Analysis, world: int, batch: int, seq: int, accumulation: int) -> list[Row]:
+    """Phases of full fine-tuning (``a``: from the bf16 release) / pretraining (``pre``: fp32 build), FSDP
+    full-shard on ``world`` ranks: this design (host rank 0, host other ranks, device) and the release's."""
+    W, N, T, F = world, a.base, a.trainable, a.frozen
+    step = device_step(a, W, batch, seq, accumulation)
+    act = activations(a, batch, seq)
+    shard_io = a.largest_tensor * 4 / W + 10e6  # one fp32 shard in DCP's host staging, 10 MB copy-ahead
+    r0, r0_pre = rank0_startup(a, "release-bf16"), rank0_startup(pre, "fp32-build")
+    bcast = Cell(a.state_bytes / W + 4 * a.largest_tensor, "(4T+2F)/W + 4 t_max")
+    rel_state = 16 * N / W
+    rel_step = release_step(a, W, batch, seq)
+    zero = Cell(0, "meta")
+    rows = [
+        Row("start-up, fine-tuning from the bf16 release", (
+            Cell(r0["peak"], f"{_gb(r0['anon'])} anon 4T: trainable upcast to fp32 + {_gb(r0['file'])} page "
+                             f"cache 2N: the mmapped bf16 release"), zero, bcast,
+            Cell(4 * N, "4N fp32 load"), Cell(4 * N, "4N: whole model on the GPU"))),
+        Row("start-up, pretraining (fp32 build on rank 0)", (
+            Cell(r0_pre["peak"], "4N"), zero, Cell(pre.state_bytes / W + 4 * pre.largest_tensor, "4N/W + 4 t_max"),
+            Cell(4 * N, "4N"), Cell(4 * N, "4N"))),
+        Row("step: sharded state (params, grads, AdamW)", (
+            Cell(0, ""), Cell(0, ""), Cell(step["state"], "(16T+2F)/W"), Cell(0, ""), Cell(rel_state, "16N/W"))),
+        Row("step: FSDP unsharded buffers", (
+            "", "", Cell(step["buffers"], "4 P_root + 10 P_unit"), "", Cell(fsdp_buffers(a), "assumed the same"))),
+        Row(f"step: activations (estimate, B={batch}, S={seq})", (
+            "", "", Cell(act["peak"], "see formula"), "", Cell(act["peak"], "same"))),
+        Row("step: backward (state + buffers + activations)", (
+            "", "", Cell(step["state"] + step["buffers"] + act["peak"] + step["accumulation"], "sum"), "",
+            Cell(rel_state + fsdp_buffers(a) + act["peak"], "sum"))),
+        Row("step: AdamW step (activations freed)", (
+            "", "", Cell(step["optimizer_step"], "state + 4T/W foreach temporary + 2BSV logits"), "",
+            Cell(16 * N / W + 4 * N / W + 2 * batch * seq * a.vocab, "same, all fp32"))),
+        Row("**step: peak**", (
+            Cell(0, "model on device"), Cell(0, ""), Cell(step["peak"], "max(backward, optimizer step)"), Cell(0, ""),
+            Cell(rel_step, "max(backward, optimizer step)"))),
+        Row("save", (
+            Cell(shard_io, "one shard staged"), Cell(shard_io, "one shard staged"),
+            Cell(a.state_bytes / W + 8 * T / W, "(12T+2F)/W, no grads"),
+            Cell(4 * N + 8 * N, "4N model + 8N AdamW gathered"),
+            Cell(16 * N / W + 4 * a.unit_params, "16N/W + gather"))),
+        Row("resume", (
+            Cell(r0["peak"] + 2 * shard_io, "start-up again + read buffers"), Cell(2 * shard_io, "read buffers"),
+            Cell(a.state_bytes / W + 12 * T / W, "(16T+2F)/W"),
+            Cell(4 * N + 12 * N, "4N model + torch.load 12N"),
+            Cell(max(4 * N, 12 * N / W), "max(4N whole model, 12N/W params + AdamW)"))),
+        Row("export (one process)", (
+            Cell(2 * N + 2 * 4 * a.largest_tensor, "2N bf16 + fp32 read of t_max"), "", Cell(0, "CPU"),
+            Cell(4 * N, "4N fp32"), "")),
+    ]
+    return rows
+
+
+def lora_rows(a: Analysis, batch: int, seq: int) -> list[Row]:
+    """Phases of LoRA from the bf16 release on one GPU: this design and the release's (base in fp32)."""
+    N, A = a.base, a.trainable
+    step = device_step(a, 1, batch, seq)
+    act = activations(a, batch, seq)
+    r0 = rank0_startup(a, "release-bf16")
+    rel_state = 4 * N + 16 * A
+    return [
+        Row("start-up from the bf16 release", (
+            Cell(r0["peak"], f"{_gb(r0['anon'])} anon 4A + {_gb(r0['file'])} page cache 2N: the mmapped release"),
+            Cell(a.state_bytes + a.largest_tensor_bytes, "2N + 4A + t_max"),
+            Cell(4 * N, "4N fp32 load"), Cell(4 * N + 4 * A, "4N + 4A"))),
+        Row("step: state (base, adapters, grads, AdamW)", (
+            Cell(0, ""), Cell(step["state"], "2N + 16A"), Cell(0, ""), Cell(rel_state, "4N + 16A"))),
+        Row("step: FSDP unsharded buffers", ("", Cell(step["buffers"], "2 P_root + 4 P_unit"), "", "")),
+        Row(f"step: activations (estimate, B={batch}, S={seq})", (
+            "", Cell(act["peak"], "see formula"), "", Cell(act["peak"], "same"))),
+        Row("**step: peak**", (
+            Cell(0, "model on device"), Cell(step["peak"], "sum"), Cell(0, ""), Cell(rel_state + act["peak"], "sum"))),
+        Row("save (adapters only)", (
+            Cell(a.largest_tensor_bytes, "one tensor staged"), Cell(a.state_bytes + 8 * A, "2N + 12A, no grads"),
+            Cell(4 * A, "adapters"), Cell(rel_state - 4 * A, "4N + 12A"))),
+        Row("resume", (
+            Cell(r0["peak"], "start-up again"), Cell(a.state_bytes + 12 * A, "2N + 16A"),
+            Cell(4 * N + 12 * A, "4N + torch.load"), Cell(4 * N + 4 * A, "4N + 4A"))),
+        Row("export (merge, one process)", (
+            Cell(2 * N + 4 * a.adapters, "2N bf16 + 4A fp32"), Cell(0, "CPU"), Cell(4 * N, "4N fp32"), "")),
+    ]
+
+
+def markdown(header: Sequence[str], rows: Sequence[Row]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join([r.phase, *(str(c) for c in r.cells)]) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+FULL_HEADER = ("phase", "this design: host, rank 0", "host, other ranks", "device, per rank",
+               "release (issue 10): host, per rank", "release: device, per rank")
+LORA_HEADER = ("phase", "this design: host", "device", "release (issue 10): host", "release: device")
+
+
+def counts_table(model_id: str, lora_rank: int) -> tuple[str, Analysis, Analysis]:
+    """Parameter counts of ``model_id`` on meta, and trainable counts of every stage."""
+    from prismatic.training.stages import STAGES
+
+    full = analyze(model_id, "full")
+    lines = [f"Parameters of `{model_id}` (built on meta): total {full.total:,}; vision {full.vision:,}; "
+             f"projector {full.projector:,}; LLM {full.llm:,} (token embeddings {full.embed:,}, LM head "
+             f"{full.lm_head:,}, {full.llm_layers} layers of {full.llm_layer:,}); never run (last ViT block, final "
+             f"norms, heads; frozen) {full.unused:,}. FSDP root unit {full.root_params:,}, largest other unit "
+             f"{full.unit_params:,}; largest tensor {full.largest_tensor:,}.", "",
+             "| stage | trainable | frozen | parameter bytes in training dtypes (GB) |", "|---|---|---|---|"]
+    lora = None
+    for stage in STAGES:
+        a = full if stage == "full" else analyze(model_id, stage, lora_rank)
+        if stage == "lora":
+            lora = a
+        name = f"lora r={lora_rank} (adapters {a.adapters:,})" if stage == "lora" else stage
+        lines.append(f"| {name} | {a.trainable:,} | {a.frozen:,} | {a.state_bytes / GB:,.2f} |")
+    assert lora is not None
+    return "\n".join(lines), full, lora
+
+
+def world_table(a: Analysis, worlds: Sequence[int], batch: int, seq: int) -> str:
+    lines = ["| ranks W | device state (16T+2F)/W | device step peak (with activations) | release: device step "
+             "peak | + gradient accumulation (unsharded fp32 grads) | DCP checkpoint per rank | release: host "
+             "per node (8 ranks) at start-up / at resume |", "|---|---|---|---|---|---|---|"]
+    for w in worlds:
+        step = device_step(a, w, batch, seq)
+        rel = release_step(a, w, batch, seq)
+        lines.append(f"| {w} | {step['state'] / GB:,.1f} | {step['peak'] / GB:,.1f} | {rel / GB:,.1f} | "
+                     f"+{4 * a.trainable * (1 - 1 / w) / GB:,.1f} | {checkpoint_bytes(a) / w / GB:,.1f} | "
+                     f"{min(w, 8) * 4 * a.base / GB:,.0f} / {min(w, 8) * 16 * a.base / GB:,.0f} |")
+    return "\n".join(lines)
+
+
+def activation_line(a: Analysis, batch: int, seq: int) -> str:
+    act = activations(a, batch, seq)
+    return (f"Activations at B={batch}, S={seq}: vision {act['vision'] / GB:.1f} GB, projector "
+            f"{act['projector'] / GB:.1f}, Llama checkpoints {act['checkpoints'] / GB:.1f}, one layer's recompute "
+            f"{act['recompute'] / GB:.1f}, LM head + loss {act['loss'] / GB:.1f}; peak {act['peak'] / GB:.1f} GB.")
+
+
+def report(model_id: str = MODEL_7B, world: int = 8, worlds: Sequence[int] = (1, 8, 64), lora_rank: int = 32,
+           full_batch: int | None = None, lora_batch: int | None = None, text_tokens: int = TEXT_TOKENS) -> str:
+    """The whole Markdown report of the arithmetic (no measurement)."""
+    from prismatic.conf.vla import VLAConfig
+
+    full_vla, lora_vla = VLAConfig.named(FULL_VLA), VLAConfig.named(LORA_VLA)
+    full_batch = full_batch or full_vla.per_device_batch_size
+    lora_batch = lora_batch or lora_vla.per_device_batch_size
+    accumulation = max(1, full_vla.global_batch_size // (full_batch * world))
+    counts, full, lora = counts_table(model_id, lora_rank)
+    pre = analyze(model_id, "full", frozen_dtype="fp32")
+    seq = full.num_patches + text_tokens
+    out = [counts, "",
+           f"### Full fine-tuning / pretraining, FSDP full-shard, {world} ranks, batch {full_batch} per rank "
+           f"(`{FULL_VLA}`, gradient accumulation {accumulation}); GB per rank", "",
+           markdown(FULL_HEADER, full_rows(full, pre, world, full_batch, seq, accumulation)), "",
+           activation_line(full, full_batch, seq), "",
+           f"Checkpoint on disk: this design {checkpoint_bytes(full) / GB:,.1f} GB in all ((12T+2F): model shards "
+           f"+ AdamW), {checkpoint_bytes(full) / world / GB:,.1f} GB written and read by each rank; the release "
+           f"(issue 10): {4 * full.base / GB:,.1f} GB model + {8 * full.base / GB:,.1f} GB AdamW, written by rank 0 "
+           f"and read by every rank.", "",
+           f"### LoRA r={lora_rank} from the bf16 release, 1 GPU, batch {lora_batch} (`{LORA_VLA}`); GB", "",
+           markdown(LORA_HEADER, lora_rows(lora, lora_batch, seq)), "",
+           activation_line(lora, lora_batch, seq), "",
+           f"Checkpoint on disk: {checkpoint_bytes(lora, adapters_only=True) / GB:,.2f} GB (12A: adapters + their "
+           f"AdamW; the frozen base is re-read from the release). Export: a {2 * lora.base / GB:,.1f} GB bf16 model "
+           f"(the release's design: {4 * lora.base / GB:,.1f} GB in fp32).", "",
+           f"### Full fine-tuning by number of ranks (batch {full_batch} per rank, no accumulation unless noted); GB",
+           "", world_table(full, worlds, full_batch, seq)]
+    return "\n".join(out)
+
+
+# === Measuring the tiny config ===
+def _status(field: str) -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) * 1024
+    raise KeyError(field)
+
+
+def _reset_peak() -> bool:
+    """Reset the kernel's RSS high-water mark (Linux ``clear_refs`` 5); whether it worked."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return False
+    return _status("VmHWM") <= _status("VmRSS") + (1 << 20)
+
+
+def _measure(fn: Callable[[], Any]) -> dict[str, Any]:
+    """RSS deltas of ``fn()`` in this process, its result kept alive: ``anon`` and ``file`` (file-backed pages, e.g.
+    a memory-mapped checkpoint) held after it, and the ``peak`` of the total (``VmHWM``; None if not resettable)."""
+    gc.collect()
+    base = {k: _status(k) for k in ("VmRSS", "RssAnon", "RssFile")}
+    ok = _reset_peak()
+    result = fn()
+    held = {k: _status(k) - v for k, v in base.items()}
+    peak = _status("VmHWM") - base["VmRSS"]
+    del result
+    return {"peak": peak if ok else None, "held": held["VmRSS"], "anon": held["RssAnon"], "file": held["RssFile"]}
+
+
+def _touch(state: dict[str, Any]) -> None:
+    """Read every byte of every tensor, as the broadcast does (pages of a memory-mapped checkpoint become resident)."""
+    import torch
+
+    for tensor in state.values():
+        if tensor.numel():
+            tensor.detach().reshape(-1).view(torch.uint8).max()
+
+
+def _child_rank0(job: dict[str, Any]) -> dict[str, Any]:
+    """Rank 0's start-up (``starting_weights`` + the stage's dtypes + ``state_dict``) in this fresh process."""
+    import torch
+
+    from prismatic.conf.vla import VLAConfig
+    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.models.materialize import build_vla
+    from prismatic.training.model_init import starting_weights, with_stage
+
+    torch.set_num_threads(1)
+    config = named_config(job["model"])
+    vla = dataclasses.replace(VLAConfig.named("tiny+mx-tiny-bridge"), stage=job["stage"], lora_rank=job["lora_rank"])
+    frozen = {"bf16": torch.bfloat16, "fp32": torch.float32}[job["frozen_dtype"]]
+    with_stage(build_vla(config, device="meta"), vla, frozen)  # warm up: imports, lazy modules, peft
+    case = job["case"]
+
+    def run() -> Any:
+        if case == "meta":
+            return with_stage(build_vla(config, device="meta"), vla, frozen)
+        if case == "fp32-build":
+            model = starting_weights(vla, None, config)
+        else:
+            model, _ = load_checkpoint(job["checkpoint"], dtype=torch.bfloat16)
+        model = with_stage(model, vla, frozen)
+        state = model.state_dict()
+        _touch(state)
+        return model, state
+
+    return _measure(run)
+
+
+def _child_save_release(job: dict[str, Any]) -> dict[str, Any]:
+    """A random-weight checkpoint of ``job['model']`` in the released layout, in bf16 (as the release ships)."""
+    import torch
+
+    from prismatic.conf.models import ModelConfig
+    from prismatic.models.checkpoint import save_checkpoint
+    from prismatic.models.materialize import build_processor, build_tokenizer, build_vla
+
+    config = named_config(job["model"])
+    torch.manual_seed(0)
+    model = build_vla(config).to(torch.bfloat16)
+    model.config.dtype = torch.bfloat16
+    processor = build_processor(config, build_tokenizer(ModelConfig.named(TINY_MODEL)))
+    save_checkpoint(model.eval(), processor, job["out"], overwrite=True)
+    return {"out": job["out"]}
+
+
+def _child_train(job: dict[str, Any]) -> dict[str, Any]:
+    """The trainer (``vla_scripts/train.py``'s ``train``) for ``max_steps`` steps with a save at the end."""
+    from prismatic.conf.vla import VLAConfig
+    from prismatic.training.train import TrainConfig, train
+
+    vla = dataclasses.replace(VLAConfig.named(job["vla"]), max_steps=job["steps"], **job.get("overrides", {}))
+    cfg = TrainConfig(vla=vla, data_root_dir=Path(job["data"]), run_root_dir=Path(job["runs"]), run_id=job["run_id"],
+                      wandb=False, data_threads=1, torch_threads=1, save_interval=job["steps"], export_at_end=False,
+                      pretrained_checkpoint=Path(job["pretrained"]) if job.get("pretrained") else None)
+    run_dir = train(cfg)
+    dcp_dir = run_dir / "checkpoints" / f"step-{job['steps']:07d}" / "dcp"
+    files = {p.name: p.stat().st_size for p in dcp_dir.iterdir() if p.is_file()}
+    from torch.distributed.checkpoint import FileSystemReader
+
+    metadata = FileSystemReader(str(dcp_dir)).read_metadata()
+    model_tensors = sum(1 for k in metadata.state_dict_metadata if k.startswith("model."))
+    return {"dcp": str(dcp_dir), "files": files, "model_tensors": model_tensors}
+
+
+CHILDREN = {"rank0": _child_rank0, "save-release": _child_save_release, "train": _child_train}
+
+
+def run_child(job: dict[str, Any], timeout: float = 900) -> dict[str, Any]:
+    """``job`` in a fresh ``python -m prismatic.bench.memory`` process; its last stdout line is the JSON result."""
+    env = {**os.environ, "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1", "TF_CPP_MIN_LOG_LEVEL": "3",
+           "TOKENIZERS_PARALLELISM": "false"}
+    out = subprocess.run([sys.executable, "-m", "prismatic.bench.memory", json.dumps(job)], capture_output=True,
+                         text=True, env=env, timeout=timeout)
+    if out.returncode != 0:
+        raise RuntimeError(f"{job['kind']} {job.get('case', '')} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def check_tiny(work_dir: Path, models: Sequence[str] = (TINY_MODEL, "tiny-wide"), lora_rank: int = 32,
+               train: bool = True, log: Callable[..., Any] = print) -> str:
+    """Predicted vs measured on the tiny configs: rank 0's start-up (RSS deltas, each case in a fresh process) and
+    the bytes of the DCP checkpoints the trainer writes. Returns two Markdown tables."""
+    from prismatic.conf.vla import VLAConfig
+
+    work_dir = Path(work_dir)
+    mb = lambda v: f"{v / 1e6:,.2f}" if v is not None else "n/a"
+    ratio = lambda m, p: f"{m / p:.2f}" if m is not None and p else "-"
+    start_rows = ["| model | rank 0's start-up (starting_weights or load_checkpoint, with_stage, state_dict, every "
+                  "byte read) | predicted anonymous MB | measured (RssAnon delta) | measured / predicted | predicted "
+                  "file-backed MB (mmapped checkpoint) | measured (RssFile delta) | predicted peak MB (+ t_max) | "
+                  "measured (VmHWM delta) |", "|---|---|---|---|---|---|---|---|---|"]
+    for model in models:
+        config = named_config(model)
+        fp32 = analyze(model, "full", frozen_dtype="fp32", config=config)
+        bf16 = analyze(model, "full", frozen_dtype="bf16", config=named_config(model))
+        lora = analyze(model, "lora", lora_rank, frozen_dtype="bf16", config=named_config(model))
+        release = work_dir / f"release-{model}"
+        run_child({"kind": "save-release", "model": model, "out": str(release)})
+        job = {"kind": "rank0", "model": model, "lora_rank": lora_rank, "checkpoint": str(release)}
+        cases = [("fp32-build", "full", "fp32", rank0_startup(fp32, "fp32-build"), "4N | 0",
+                  "pretraining: fp32 build"),
+                 ("release", "full", "bf16", rank0_startup(bf16, "release-bf16"), "4T | 2N",
+                  "full FT from the bf16 release"),
+                 ("release", "lora", "bf16", rank0_startup(lora, "release-bf16"), "4A | 2N",
+                  f"LoRA r={lora_rank} from the bf16 release"),
+                 ("meta", "full", "bf16", {"anon": 0.0, "file": 0.0, "peak": 0.0}, "0 | 0",
+                  "other ranks: meta skeleton + stage")]
+        for case, stage, frozen, pred, formula, what in cases:
+            got = run_child({**job, "case": case, "stage": stage, "frozen_dtype": frozen})
+            f_anon, f_file = formula.split(" | ")
+            start_rows.append(f"| {model} | {what} | {mb(pred['anon'])} ({f_anon}) | {mb(got['anon'])} | "
+                              f"{ratio(got['anon'], pred['anon'])} | {mb(pred['file'])} ({f_file}) | "
+                              f"{mb(got['file'])} | {mb(pred['peak'])} | {mb(got['peak'])} |")
+            log(start_rows[-1], flush=True)
+    out = "\n".join(start_rows)
+    if not train:
+        return out
+
+    from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
+
+    data = work_dir / "data"
+    with contextlib.redirect_stdout(io.StringIO()):  # tfds reports each dataset it writes on stdout
+        write_tiny_datasets(data, 4, 6, 64, 0)
+    if not (work_dir / f"release-{TINY_MODEL}").is_dir():
+        run_child({"kind": "save-release", "model": TINY_MODEL, "out": str(work_dir / f"release-{TINY_MODEL}")})
+    dcp_rows = ["| run (2 steps, save at step 2) | predicted tensor bytes (formula) | measured .distcp bytes | "
+                "measured / predicted | framing per saved tensor (bytes) | .metadata bytes |",
+                "|---|---|---|---|---|---|"]
+    runs = [("tiny+mx-tiny-bridge", "full FT, `tiny+mx-tiny-bridge` (fp32: no mixed precision)", None, False,
+             "4N + 8T + 4 per tensor"),
+            ("tiny+lora-tiny-bridge", f"LoRA r={lora_rank} from the bf16 checkpoint (adapters only)",
+             str(work_dir / f"release-{TINY_MODEL}"), True, "12A + 4 per tensor")]
+    for vla_type, what, pretrained, adapters_only, formula in runs:
+        vla = VLAConfig.named(vla_type)
+        frozen = "bf16" if vla.enable_mixed_precision_training else "fp32"
+        a = analyze(TINY_MODEL, vla.stage, lora_rank, frozen_dtype=frozen)
+        predicted = checkpoint_bytes(a, adapters_only=adapters_only)
+        start = time.perf_counter()
+        overrides = {"lora_rank": lora_rank} if vla.stage == "lora" else {}
+        got = run_child({"kind": "train", "vla": vla_type, "steps": 2, "data": str(data),
+                         "runs": str(work_dir / "runs"), "run_id": vla_type, "overrides": overrides,
+                         "pretrained": pretrained})
+        log(f"# {vla_type}: {time.perf_counter() - start:.0f} s", flush=True)
+        distcp = sum(v for k, v in got["files"].items() if k.endswith(".distcp"))
+        saved = (a.trainable_tensors if adapters_only else got["model_tensors"]) + 3 * a.trainable_tensors
+        dcp_rows.append(f"| {what} | {predicted:,.0f} ({formula}) | {distcp:,} | {ratio(distcp, predicted)} | "
+                        f"{(distcp - predicted) / saved:,.0f} | {got['files'].get('.metadata', 0):,} |")
+        log(dcp_rows[-1], flush=True)
+    return out + "\n\n" + "\n".join(dcp_rows)
+
+
+def _child_main(job: dict[str, Any]) -> None:
+    print(json.dumps(CHILDREN[job["kind"]](job)))
+
+
+if __name__ == "__main__":  # the subprocess of run_child: python -m prismatic.bench.memory '{...}'
+    _child_main(json.loads(sys.argv[1]))
