@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The prepared one-GPU check of the 7B scale path: LoRA r=32 steps, a full-shard FSDP step (LLM cut to what fits),
+# predict_action latency (greedy / generate / static cache), on a 7B-shaped OpenVLA with random weights.
+# One command, one Markdown table on stdout (progress on stderr), under 8 minutes on one H100:
+#
+#     bash scripts/gpu_check.sh                 # extra flags go to prismatic.bench.gpu_check (--parts lora,inference)
+#
+# What each part does: prismatic/bench/gpu_check.py. Without a GPU it stops at once and says so; the same code runs
+# on the CPU with `python -m prismatic.bench.gpu_check --device cpu --tiny` (tests/bench/test_gpu_check.py).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+if [[ -z "${VIRTUAL_ENV:-}" && -f .venv/bin/activate ]]; then
+  # shellcheck disable=SC1091
+  . .venv/bin/activate
+fi
+PYTHON="${PYTHON:-python}"
+
+if ! command -v nvidia-smi >/dev/null 2>&1; then
+  echo "gpu_check: no GPU here: nvidia-smi is not installed. Run this on a machine with an NVIDIA GPU" \
+       "(or the CPU variant: $PYTHON -m prismatic.bench.gpu_check --device cpu --tiny)." >&2
+  exit 2
+fi
+if ! nvidia-smi -L >/dev/null 2>&1; then
+  echo "gpu_check: nvidia-smi finds no usable GPU (driver not loaded or no device):" >&2
+  nvidia-smi -L >&2 || true
+  exit 2
+fi
+if ! "$PYTHON" -c "import torch, prismatic" 2>/dev/null; then
+  echo "gpu_check: $PYTHON cannot import torch and prismatic: install the project (pip install -e .) or set PYTHON" >&2
+  exit 2
+fi
+if ! "$PYTHON" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)"; then
+  build="$("$PYTHON" -c 'import torch; print(torch.__version__, "CUDA", torch.version.cuda)')"
+  echo "gpu_check: nvidia-smi sees a GPU but torch.cuda.is_available() is False (a CPU-only torch build, or a" \
+       "driver too old for torch's CUDA): torch $build" >&2
+  exit 2
+fi
+
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >&2
+# The driver starts no part after 420 s; the hard limit keeps the whole check under 8 minutes.
+exec timeout --signal=INT --kill-after=15 465 "$PYTHON" -m prismatic.bench.gpu_check --device cuda "$@"
