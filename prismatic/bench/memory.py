@@ -26,11 +26,12 @@ Bytes per parameter, this design (``prismatic/training``):
   bf16 gradients if trainable); of the other units (one per ViT block, Llama layer, projector) the current and the
   prefetched one are gathered (2 x 2 B/param of the largest unit) and one unit's gradients exist unsharded (bf16 2 +
   fp32 reduce-scatter copy 4, trainable parameters only);
-- start-up: rank 0 holds the model in its training dtypes on the CPU (the trainer upcasts trainable parameters to
-  fp32 there, before the broadcast); other ranks hold a ``meta`` skeleton (0); ``broadcast_from_rank0`` sends one
-  tensor at a time, so each device holds its shards plus one full tensor in flight. A bf16 load memory-maps the
-  safetensors and the pages the upcast and the broadcast read stay mapped until start-up ends: + 2 N of page cache
-  in rank 0's RSS (clean, reclaimable; measured on the widened tiny model by ``check_tiny``);
+- start-up: rank 0 holds the model in the dtype it was loaded in (the shards cast what they receive: no fp32 copy of
+  a bf16 checkpoint on the host; LoRA adapters are new fp32 tensors); other ranks hold a ``meta`` skeleton (0);
+  ``broadcast_from_rank0`` sends one tensor at a time, so each device holds its shards plus one full tensor in
+  flight. A bf16 load memory-maps the safetensors and the pages the broadcast reads stay mapped until start-up
+  ends: + 2 N of page cache in rank 0's RSS (clean, reclaimable; measured on the widened tiny model by
+  ``check_tiny``);
 - save (DCP): every rank writes its own shards; DCP copies one tensor at a time to the host (about 10 MB ahead);
   gradients are freed before the save; disk = model shards + AdamW shards (LoRA from a release: adapters only);
 - resume: the trainer runs the same start-up (rank 0 reads the starting weights again), then DCP reads each rank's
@@ -301,8 +302,8 @@ def rank0_startup(a: Analysis, source: str) -> dict[str, float]:
     drop under pressure, but counted in the RSS), and the ``peak`` RSS (+ one tensor being converted)."""
     if source == "fp32-build":
         anon, file = a.state_bytes, 0.0
-    else:  # the bf16 release: trainable tensors are upcast copies, adapters are new, the rest stays mapped
-        anon, file = a.fresh_bytes, 2 * a.base
+    else:  # the bf16 release stays mapped as loaded; only LoRA adapters are new (fp32)
+        anon, file = 4.0 * a.adapters, 2 * a.base
     return {"anon": anon, "file": file, "peak": anon + file + a.largest_tensor_bytes}
 
 
@@ -330,7 +331,7 @@ def full_rows(a: Analysis, pre: Analysis, world: int, batch: int, seq: int, accu
     zero = Cell(0, "meta")
     rows = [
         Row("start-up, fine-tuning from the bf16 release", (
-            Cell(r0["peak"], f"{_gb(r0['anon'])} anon 4T: trainable upcast to fp32 + {_gb(r0['file'])} page "
+            Cell(r0["peak"], f"{_gb(r0['anon'])} anon (no upcast on the host) + {_gb(r0['file'])} page "
                              f"cache 2N: the mmapped bf16 release"), zero, bcast,
             Cell(4 * N, "4N fp32 load"), Cell(4 * N, "4N: whole model on the GPU"))),
         Row("start-up, pretraining (fp32 build on rank 0)", (
@@ -547,7 +548,7 @@ def _child_rank0(job: dict[str, Any]) -> dict[str, Any]:
             model = starting_weights(vla, None, config)
         else:
             model, _ = load_checkpoint(job["checkpoint"], dtype=torch.bfloat16)
-        model = with_stage(model, vla, frozen)
+        model = with_stage(model, vla, None)  # as the trainer: loaded dtypes kept, the shards cast
         state = model.state_dict()
         _touch(state)
         return model, state
@@ -628,7 +629,7 @@ def check_tiny(work_dir: Path, models: Sequence[str] = (TINY_MODEL, "tiny-wide")
         job = {"kind": "rank0", "model": model, "lora_rank": lora_rank, "checkpoint": str(release)}
         cases = [("fp32-build", "full", "fp32", rank0_startup(fp32, "fp32-build"), "4N | 0",
                   "pretraining: fp32 build"),
-                 ("release", "full", "bf16", rank0_startup(bf16, "release-bf16"), "4T | 2N",
+                 ("release", "full", "bf16", rank0_startup(bf16, "release-bf16"), "0 | 2N",
                   "full FT from the bf16 release"),
                  ("release", "lora", "bf16", rank0_startup(lora, "release-bf16"), "4A | 2N",
                   f"LoRA r={lora_rank} from the bf16 release"),

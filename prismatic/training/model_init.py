@@ -98,10 +98,12 @@ def training_dtypes(model: nn.Module, frozen_dtype: torch.dtype) -> None:
         p.data = p.data.to(torch.float32 if p.requires_grad else frozen_dtype)
 
 
-def with_stage(model: nn.Module, vla: VLAConfig, frozen_dtype: torch.dtype) -> nn.Module:
+def with_stage(model: nn.Module, vla: VLAConfig, frozen_dtype: torch.dtype | None) -> nn.Module:
+    """The training stage (and, unless ``frozen_dtype`` is None, the training dtypes) applied to ``model``."""
     model = apply_stage(model, vla.stage, lora_config(vla))
     freeze_unused_parameters(model)
-    training_dtypes(model, frozen_dtype)
+    if frozen_dtype is not None:
+        training_dtypes(model, frozen_dtype)
     return model
 
 
@@ -138,7 +140,9 @@ def build_sharded_model(vla: VLAConfig, pretrained_checkpoint: Path | None, toke
 
     full_state: dict[str, torch.Tensor] = {}
     if is_main:
-        real = with_stage(starting_weights(vla, pretrained_checkpoint, config, pretrained), vla, frozen_dtype)
+        # Kept in the dtype it was loaded in: the shards receive it and cast it themselves, so rank 0 never holds
+        # an fp32 copy of a bf16 checkpoint.
+        real = with_stage(starting_weights(vla, pretrained_checkpoint, config, pretrained), vla, None)
         full_state = real.state_dict()
     skeleton = with_stage(build_vla(config, device="meta"), vla, frozen_dtype)
     if pretrained_checkpoint is not None:

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HELP = {
     "scripts/bench_data.py": "--tiny-episodes",
     "scripts/bench_inference.py": "--precisions",
+    "scripts/bench_memory.py": "--check-tiny",
     "scripts/bench_train.py": "--batch-size",
     "scripts/collect_metaworld.py": "--episodes-per-task",
     "scripts/convert_to_rlds.py": "--episodes",
@@ -26,13 +27,9 @@ HELP = {
     "scripts/make_tiny_rlds.py": "--size",
     "scripts/make_tiny_tokenizer.py": "--vocab-size",
     "scripts/merge_lora.py": "--base",
-    "scripts/bench_memory.py": "--help",  # being written in a parallel change; checked once it exists
     "vla_scripts/deploy.py": "--openvla_path",
     "vla_scripts/quickstart.py": "--policy-url",
 }
-
-
-PENDING = {"scripts/bench_memory.py"}
 
 
 def run(*args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -41,13 +38,11 @@ def run(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 def test_every_script_is_listed() -> None:
     scripts = {str(p.relative_to(ROOT)) for p in [*ROOT.glob("scripts/*.py"), *ROOT.glob("vla_scripts/*.py")]}
-    assert scripts - {"vla_scripts/train.py"} == {s for s in HELP if s in scripts or s not in PENDING}
+    assert scripts - {"vla_scripts/train.py"} == set(HELP)
 
 
 @pytest.mark.parametrize("script", sorted(HELP))
 def test_help(script: str) -> None:
-    if script in PENDING and not (ROOT / script).is_file():
-        pytest.skip(f"{script} is not in this tree yet")
     out = run(script, "--help")
     assert "usage" in out.stdout and HELP[script] in out.stdout, out.stdout + out.stderr
 

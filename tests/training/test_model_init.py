@@ -109,3 +109,18 @@ def test_qlora_errors_name_the_fix(tiny_vla_dir) -> None:
     else:
         with pytest.raises(ValueError, match="pass --pretrained_checkpoint"):
             build_quantized_model(vla, None, 1)
+
+
+
+def test_a_bf16_checkpoint_becomes_fp32_master_weights_equal_to_it(tiny_vla_dir, tmp_path) -> None:
+    """Rank 0 keeps the checkpoint in bf16 (its stored dtype); the fp32 shards receive exactly its values."""
+    from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
+
+    bf16, processor = load_checkpoint(tiny_vla_dir, dtype=torch.bfloat16)
+    save_checkpoint(bf16, processor, tmp_path / "bf16")
+    model = start(VLAConfig.named(TINY), checkpoint=tmp_path / "bf16")
+    assert {p.dtype for p in model.parameters()} == {torch.float32}
+    state, expected = full_state(model), bf16.state_dict()
+    assert state.keys() == expected.keys()
+    for key, value in expected.items():
+        assert torch.equal(state[key], value.float()), key
