@@ -46,8 +46,9 @@ both on top of the fp32 model; LoRA keeps the frozen base in fp32; export in fp3
 
 Activations are **estimated separately** (bf16 compute, SDPA attention that stores no S x S matrix), bytes:
 
-- vision towers (not checkpointed: ``FSDPStrategy`` checkpoints only the Llama layers): per ViT block that runs,
-  (22 D + 4 M) x B x tokens (D width, M MLP width; 22 D counts LayerNorm inputs / outputs, qkv, attention output,
+- vision towers: checkpointed here (``FSDPStrategy`` checkpoints the ViT blocks and the Llama layers): each block
+  that runs keeps its bf16 input, 2 D x B x tokens, plus one block's recompute at a time; the release checkpointed
+  only the Llama layers, so there every ViT block that runs keeps (22 D + 4 M) x B x tokens (D width, M MLP width; 22 D counts LayerNorm inputs / outputs, qkv, attention output,
   its reshaped copy and the LayerScale inputs; 4 M the GELU input and output);
 - projector: 2 x B x patches x sum(in + out) over its linear layers;
 - Llama with activation checkpointing: each layer's bf16 input, L x 2 B S H, plus one layer recomputed in the
@@ -248,9 +249,15 @@ class Cell:
         return f"{self.bytes / GB:,.1f} ({self.formula})" if self.formula else f"{self.bytes / GB:,.1f}"
 
 
-def activations(a: Analysis, batch: int, seq: int) -> dict[str, float]:
-    """Activation bytes of one micro-batch (module docstring), by part, and their ``peak``."""
-    vision = sum(t.blocks_run * (22 * t.dim + 4 * t.mlp_dim) * batch * t.tokens for t in a.towers)
+def activations(a: Analysis, batch: int, seq: int, towers_checkpointed: bool = True) -> dict[str, float]:
+    """Activation bytes of one micro-batch (module docstring), by part, and their ``peak``. This design checkpoints
+    the towers' blocks too (each keeps its bf16 input, one block is recomputed at a time); the release checkpointed
+    only the LLM's layers."""
+    per_block = [(22 * t.dim + 4 * t.mlp_dim) * batch * t.tokens for t in a.towers]
+    if towers_checkpointed:
+        vision = sum(t.blocks_run * 2 * t.dim * batch * t.tokens for t in a.towers) + max(per_block)
+    else:
+        vision = sum(t.blocks_run * b for t, b in zip(a.towers, per_block))
     projector = 2 * batch * a.num_patches * a.projector_widths
     checkpoints = a.llm_layers * 2 * batch * seq * a.hidden
     recompute = (30 * a.hidden + 12 * a.intermediate) * batch * seq
@@ -285,7 +292,7 @@ def device_step(a: Analysis, world: int, batch: int, seq: int, accumulation: int
 def release_step(a: Analysis, world: int, batch: int, seq: int) -> float:
     """Device bytes per rank at the peak of a full fine-tuning step of the release's design (all fp32: 16 N / W)."""
     state = 16 * a.base / world
-    backward = state + fsdp_buffers(a) + activations(a, batch, seq)["peak"]
+    backward = state + fsdp_buffers(a) + activations(a, batch, seq, towers_checkpointed=False)["peak"]
     return max(backward, state + 4 * a.base / world + 2 * batch * seq * a.vocab)
 
 
@@ -323,6 +330,7 @@ def full_rows(a: Analysis, pre: Analysis, world: int, batch: int, seq: int, accu
     W, N, T, F = world, a.base, a.trainable, a.frozen
     step = device_step(a, W, batch, seq, accumulation)
     act = activations(a, batch, seq)
+    rel_act = activations(a, batch, seq, towers_checkpointed=False)["peak"]
     shard_io = a.largest_tensor * 4 / W + 10e6  # one fp32 shard in DCP's host staging, 10 MB copy-ahead
     r0, r0_pre = rank0_startup(a, "release-bf16"), rank0_startup(pre, "fp32-build")
     bcast = Cell(a.state_bytes / W + 4 * a.largest_tensor, "(4T+2F)/W + 4 t_max")
@@ -342,10 +350,10 @@ def full_rows(a: Analysis, pre: Analysis, world: int, batch: int, seq: int, accu
         Row("step: FSDP unsharded buffers", (
             "", "", Cell(step["buffers"], "4 P_root + 10 P_unit"), "", Cell(fsdp_buffers(a), "assumed the same"))),
         Row(f"step: activations (estimate, B={batch}, S={seq})", (
-            "", "", Cell(act["peak"], "see formula"), "", Cell(act["peak"], "same"))),
+            "", "", Cell(act["peak"], "see formula"), "", Cell(rel_act, "towers not checkpointed"))),
         Row("step: backward (state + buffers + activations)", (
             "", "", Cell(step["state"] + step["buffers"] + act["peak"] + step["accumulation"], "sum"), "",
-            Cell(rel_state + fsdp_buffers(a) + act["peak"], "sum"))),
+            Cell(rel_state + fsdp_buffers(a) + rel_act, "sum"))),
         Row("step: AdamW step (activations freed)", (
             "", "", Cell(step["optimizer_step"], "state + 4T/W foreach temporary + 2BSV logits"), "",
             Cell(16 * N / W + 4 * N / W + 2 * batch * seq * a.vocab, "same, all fp32"))),
@@ -374,6 +382,7 @@ def lora_rows(a: Analysis, batch: int, seq: int) -> list[Row]:
     N, A = a.base, a.trainable
     step = device_step(a, 1, batch, seq)
     act = activations(a, batch, seq)
+    rel_act = activations(a, batch, seq, towers_checkpointed=False)["peak"]
     r0 = rank0_startup(a, "release-bf16")
     rel_state = 4 * N + 16 * A
     return [
@@ -385,9 +394,9 @@ def lora_rows(a: Analysis, batch: int, seq: int) -> list[Row]:
             Cell(0, ""), Cell(step["state"], "2N + 16A"), Cell(0, ""), Cell(rel_state, "4N + 16A"))),
         Row("step: FSDP unsharded buffers", ("", Cell(step["buffers"], "2 P_root + 4 P_unit"), "", "")),
         Row(f"step: activations (estimate, B={batch}, S={seq})", (
-            "", Cell(act["peak"], "see formula"), "", Cell(act["peak"], "same"))),
+            "", Cell(act["peak"], "see formula"), "", Cell(rel_act, "towers not checkpointed"))),
         Row("**step: peak**", (
-            Cell(0, "model on device"), Cell(step["peak"], "sum"), Cell(0, ""), Cell(rel_state + act["peak"], "sum"))),
+            Cell(0, "model on device"), Cell(step["peak"], "sum"), Cell(0, ""), Cell(rel_state + rel_act, "sum"))),
         Row("save (adapters only)", (
             Cell(a.largest_tensor_bytes, "one tensor staged"), Cell(a.state_bytes + 8 * A, "2N + 12A, no grads"),
             Cell(4 * A, "adapters"), Cell(rel_state - 4 * A, "4N + 12A"))),

@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 from torch.distributed.device_mesh import init_device_mesh
 from torch.distributed.fsdp import FSDPModule, MixedPrecisionPolicy, fully_shard
-from timm.models.vision_transformer import Block
+from timm.models.vision_transformer import Block, VisionTransformer
 from transformers.models.llama.modeling_llama import LlamaDecoderLayer
 
 from prismatic.training.stages import unused_modules
@@ -39,6 +39,9 @@ class FSDPStrategy:
         if self.activation_checkpointing:
             vla = model.get_base_model() if hasattr(model, "get_base_model") else model
             vla.language_model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+            for module in model.modules():  # the towers' blocks too: at batch 32 they hold most activations
+                if isinstance(module, VisionTransformer):
+                    module.set_grad_checkpointing(True)
             if hasattr(model, "enable_input_require_grads") and not any(
                 p.requires_grad for p in vla.language_model.get_input_embeddings().parameters()
             ):

@@ -21,10 +21,10 @@ def test_counts_follow_the_trainers_dtypes() -> None:
     lora = memory.analyze(TINY, "lora", 32)
     assert 0 < lora.trainable < lora.adapters and lora.base == fp32.total
     assert memory.checkpoint_bytes(lora, adapters_only=True) == 12 * lora.trainable + 4 * lora.trainable_tensors
-    # the release's bf16 pages stay mapped; what is allocated is the fp32 trainable copies and the adapters
+    # the release's bf16 pages stay mapped as loaded (no host upcast); only the new fp32 adapters are allocated
     assert memory.rank0_startup(bf16, "release-bf16")["file"] == 2 * bf16.base
-    frozen_adapters = lora.adapters - lora.trainable
-    assert memory.rank0_startup(lora, "release-bf16")["anon"] == 4 * lora.trainable + 2 * frozen_adapters
+    assert memory.rank0_startup(bf16, "release-bf16")["anon"] == 0
+    assert memory.rank0_startup(lora, "release-bf16")["anon"] == 4 * lora.adapters
 
 
 def test_step_memory_shrinks_with_ranks_and_accumulation_costs_unsharded_gradients() -> None:

@@ -1,0 +1,46 @@
+"""FSDP2 wrapping: activation checkpointing covers the LLM layers and the vision towers' blocks, and changes
+memory, not numbers (one optimizer step equals the step without it)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from timm.models.vision_transformer import VisionTransformer
+from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
+
+from prismatic.conf.vla import VLAConfig
+from prismatic.training import distributed
+from prismatic.training.fsdp import FSDPStrategy
+from prismatic.training.metrics import ActionMetrics
+from prismatic.training.model_init import build_sharded_model
+from prismatic.training.optim import build_optimizer
+from prismatic.training.train import optimizer_step
+from prismatic.vla.datasets import PaddedCollatorForActionPrediction
+from training.accumulation_worker import samples
+
+
+def one_step(checkpointing: bool) -> tuple[torch.nn.Module, dict[str, torch.Tensor]]:
+    ctx = distributed.init_distributed()
+    torch.manual_seed(0)
+    vla = dataclasses.replace(VLAConfig.named("tiny+mx-tiny-bridge"), enable_gradient_checkpointing=checkpointing)
+    strategy = FSDPStrategy(vla.train_strategy, False, True, checkpointing)
+    model, processor, _ = build_sharded_model(vla, None, None, lambda m: strategy.shard(m, ctx.device, 1), ctx.device,
+                                              True)
+    batch = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)(
+        samples(model.action_tokenizer, processor))
+    metrics = ActionMetrics(["ds_a", "ds_b"], model.action_tokenizer, ctx.device)
+    batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
+    model.train()
+    optimizer_step(model, build_optimizer(model, 1e-3, 0.0), [batch], metrics, strategy, ctx.device, 1.0, 1)
+    return model, get_model_state_dict(model, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
+
+
+def test_activation_checkpointing_covers_the_towers_and_the_llm_and_keeps_the_step() -> None:
+    model, with_ckpt = one_step(True)
+    vits = [m for m in model.modules() if isinstance(m, VisionTransformer)]
+    assert len(vits) == 2 and all(v.grad_checkpointing for v in vits)
+    assert model.language_model.is_gradient_checkpointing
+    _, without = one_step(False)
+    worst = max((with_ckpt[k] - without[k]).abs().max().item() for k in with_ckpt)
+    assert worst < 1e-6, worst
