@@ -279,6 +279,21 @@ def read_standardized_trajectories(
     and the training stream both read through here, so they see the same transitions.
     """
     ds = read_raw_trajectories(builder, split, shuffle=shuffle, seed=seed, num_parallel_reads=num_parallel_reads)
+    return standardize_trajectories(ds, name, config, transform, skip_unlabeled=skip_unlabeled,
+                                    num_parallel_calls=num_parallel_calls)
+
+
+def standardize_trajectories(
+    ds: tf.data.Dataset,
+    name: str,
+    config: Mapping[str, Any],
+    transform: Optional[Callable[[Trajectory], Trajectory]],
+    *,
+    skip_unlabeled: bool = True,
+    num_parallel_calls: int = 1,
+) -> tf.data.Dataset:
+    """Raw trajectories (of any format's reader) -> the common schema with the config's filters, in the order
+    :func:`read_standardized_trajectories` documents."""
 
     def standardize(traj: Trajectory) -> Trajectory:
         if transform is not None:
