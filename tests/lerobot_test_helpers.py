@@ -214,3 +214,26 @@ def write_v21(root: Path, episodes: list[dict[str, Any]], *, fps: int = 10, code
             "features": _features(episodes, fps, cameras, "video" if codec else "image", False)}
     (root / "meta/info.json").write_text(json.dumps(info, indent=2))
     return root
+
+
+def as_rlds_episodes(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The same episodes in the RLDS layout (``observation/image``, ``observation/state``, ``action``, instruction)."""
+    return [{"steps": {"observation": {"image": ep[CAMERA], "state": ep["observation.state"]},
+                       "action": ep["action"], "language_instruction": [ep["task"]] * len(ep["action"])}}
+            for ep in episodes]
+
+
+def identity(traj: dict[str, Any]) -> dict[str, Any]:
+    return traj
+
+
+def register_twins(rlds_name: str, lerobot_name: str, lerobot_root: Path, camera: str = CAMERA, **extra: Any) -> None:
+    """Register an RLDS dataset and a LeRobot dataset holding the same episodes, read the same way."""
+    from prismatic.vla.datasets.lerobot.config import register_lerobot_dataset
+    from prismatic.vla.datasets.rlds.oxe.registry import register_dataset
+
+    register_dataset(rlds_name, {"image_obs_keys": {"primary": "image"}, "state_obs_keys": ["state"],
+                                 "state_encoding": -1, "action_encoding": 1, **extra}, identity, overwrite=True)
+    register_lerobot_dataset(lerobot_name, root=str(lerobot_root), cameras={"primary": camera},
+                             state=["observation.state"], state_encoding=-1, action_encoding=1, transform=identity,
+                             overwrite=True, **extra)

@@ -71,6 +71,20 @@ def _resolve_statistics(
     return dict(dataset_statistics[name]) if name in dataset_statistics else None
 
 
+def _open_dataset(name: str, data_dir: str | os.PathLike, config: Mapping[str, Any]) -> tuple[Any, Any, Any]:
+    """``(source, reader module, statistics module)`` of a dataset in its format: RLDS through tfds (the default),
+    or a LeRobot folder when its config says ``format: lerobot`` (:mod:`prismatic.vla.datasets.lerobot`). Both
+    readers offer ``select_split`` / ``read_standardized_trajectories`` and both statistics modules
+    ``get_dataset_statistics`` with the same arguments, and produce the same common schema."""
+    if str(config.get("format", "rlds")).lower() == "lerobot":
+        from prismatic.vla.datasets.lerobot import reader as lerobot_reader
+        from prismatic.vla.datasets.lerobot import statistics as lerobot_statistics
+
+        source = lerobot_reader.load_source(name.partition(":")[0], data_dir, config)
+        return source, lerobot_reader, lerobot_statistics
+    return reader.load_builder(name, data_dir), reader, statistics
+
+
 def make_dataset_from_rlds(
     name: str,
     data_dir: str | os.PathLike,
@@ -101,10 +115,10 @@ def make_dataset_from_rlds(
         config = registry.get_dataset_config(base_name)
     if transform is None:
         transform = registry.OXE_STANDARDIZATION_TRANSFORMS.get(base_name)
-    builder = reader.load_builder(name, data_dir)
+    builder, fmt_reader, fmt_statistics = _open_dataset(name, data_dir, config)
     stats = _resolve_statistics(dataset_statistics, base_name)
     if stats is None:
-        stats = statistics.get_dataset_statistics(
+        stats = fmt_statistics.get_dataset_statistics(
             builder,
             base_name,
             config,
@@ -114,8 +128,8 @@ def make_dataset_from_rlds(
             num_parallel_reads=num_parallel_reads,
             num_parallel_calls=num_parallel_calls,
         )
-    split = reader.select_split(builder, train, rank, world_size)
-    ds = reader.read_standardized_trajectories(
+    split = fmt_reader.select_split(builder, train, rank, world_size)
+    ds = fmt_reader.read_standardized_trajectories(
         builder,
         split,
         base_name,
@@ -201,10 +215,12 @@ def mixture_statistics(
         base_name = name.partition(":")[0]
         stats = _resolve_statistics(dataset_statistics, base_name)
         if stats is None:
-            stats = statistics.get_dataset_statistics(
-                reader.load_builder(name, data_dir),
+            config = registry.get_dataset_config(base_name)
+            builder, _, fmt_statistics = _open_dataset(name, data_dir, config)
+            stats = fmt_statistics.get_dataset_statistics(
+                builder,
                 base_name,
-                registry.get_dataset_config(base_name),
+                config,
                 registry.OXE_STANDARDIZATION_TRANSFORMS.get(base_name),
                 skip_unlabeled=skip_unlabeled,
                 cache_dir=statistics_cache_dir,
