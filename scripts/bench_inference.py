@@ -48,6 +48,9 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
+    parser.add_argument("--heads", nargs="+", default=None, choices=["tokens", "tokens-parallel", "l1"],
+                        help="compare action heads instead of precisions (fp32; see prismatic/bench/heads.py)")
+    parser.add_argument("--action-chunk", type=int, default=8, help="actions per query of the chunked heads")
     args = parser.parse_args(argv)
     args.batch_sizes = sorted({int(b) for b in args.batch_sizes.split(",")} | {1})
     return args
@@ -86,6 +89,16 @@ def main(argv: Optional[list[str]] = None) -> list[Result]:
                         agree_inputs=args.agree_inputs, seed=args.seed)
 
     print(f"# {args.model} on {device} ({machine_line(device)})")
+    if args.heads:
+        from prismatic.bench.heads import print_heads_table, run_heads
+
+        rows = run_heads(args.model, args.heads, args.action_chunk, args.batch_sizes, args.iters, args.warmup,
+                         args.prompt_len, device, args.seed)
+        print()
+        print_heads_table(rows)
+        if args.json:
+            Path(args.json).write_text(json.dumps([r.row() for r in rows], indent=2) + "\n")
+        return rows
     load = f", load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
     print(f"# iters {args.iters} (median), warmup {args.warmup}, prompt {args.prompt_len} tokens, "
           f"agreement over {args.agree_inputs} inputs x action_dim tokens{load}")

@@ -19,8 +19,10 @@ def main() -> None:
     parser.add_argument("--model", required=True, help=f"one of {sorted(ModelConfig.get_known_choices())}")
     parser.add_argument("--strategy", default="full", choices=STAGES)
     parser.add_argument("--lora-rank", type=int, default=32)
+    parser.add_argument("--head", default="tokens", choices=["tokens", "tokens-parallel", "l1"])
+    parser.add_argument("--action-chunk", type=int, default=1)
     args = parser.parse_args()
-    print(json.dumps(count(args.model, args.strategy, args.lora_rank)))
+    print(json.dumps(count(args.model, args.strategy, args.lora_rank, args.head, args.action_chunk)))
 
 
 if __name__ == "__main__":

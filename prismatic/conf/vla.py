@@ -28,6 +28,13 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     shuffle_buffer_size: int = 256_000
     image_aug: bool = False
 
+    #: how actions are decoded: tokens (the paper) | tokens-parallel | l1   (prismatic.models.action_heads)
+    action_head: str = "tokens"
+    #: actions per query K (the data pipeline's future action window is K - 1; the paper predicts one)
+    action_chunk: int = 1
+    #: action dimensions D (the parallel heads' placeholders per chunk step; 7 for the EEF convention)
+    action_dim: int = 7
+
     #: full | frozen-vision | last-layer | sandwich | lora   (prismatic.training.stages)
     stage: str = "full"
     lora_rank: int = 32

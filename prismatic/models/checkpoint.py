@@ -18,6 +18,7 @@ import torch
 
 from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
 from prismatic.models.processing_prismatic import PrismaticProcessor
+from prismatic.util.progress import transformers_bars_on_a_terminal_only
 
 REQUIRED_FILES = ("config.json", "preprocessor_config.json", "tokenizer_config.json")
 STATISTICS_FILE = "dataset_statistics.json"
@@ -37,7 +38,8 @@ def save_checkpoint(
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
-        model.save_pretrained(tmp, max_shard_size=max_shard_size)
+        with transformers_bars_on_a_terminal_only():
+            model.save_pretrained(tmp, max_shard_size=max_shard_size)
         processor.save_pretrained(tmp)
         (tmp / STATISTICS_FILE).write_text(json.dumps(model.norm_stats, indent=2) + "\n")
         if out.exists():
@@ -82,7 +84,8 @@ def load_checkpoint(
     path = check_checkpoint_dir(path)
     if load_in_8bit or load_in_4bit:
         kwargs = {**quantization_kwargs(path, dtype, device, load_in_8bit, load_in_4bit), **kwargs}
-    model = OpenVLAForActionPrediction.from_pretrained(path, dtype=dtype, **kwargs)
+    with transformers_bars_on_a_terminal_only():
+        model = OpenVLAForActionPrediction.from_pretrained(path, dtype=dtype, **kwargs)
     if load_in_4bit and torch.device(device).type == "cpu":
         disable_unsupported_cpu_4bit_kernels(model)
     stats_file = path / STATISTICS_FILE

@@ -17,10 +17,12 @@ LLAMA_SPACE_TOKEN_ID = 29871
 
 
 def vla_config(
-    model_cfg: ModelConfig, norm_stats: dict[str, Any] | None = None, tokenizer: Any = None, pad_to_multiple_of: int = 64
+    model_cfg: ModelConfig, norm_stats: dict[str, Any] | None = None, tokenizer: Any = None, pad_to_multiple_of: int = 64,
+    action_head: str = "tokens", action_chunk: int = 1, action_dim: int | None = None,
 ) -> OpenVLAConfig:
-    """The ``OpenVLAConfig`` of a named model. Vocabulary sizes come from ``tokenizer`` when given, else from the
-    LLM spec (so a 7B model can be built on ``meta`` without downloading a tokenizer)."""
+    """The ``OpenVLAConfig`` of a named model with an action head (``prismatic.models.action_heads``). Vocabulary
+    sizes come from ``tokenizer`` when given, else from the LLM spec (so a 7B model can be built on ``meta`` without
+    downloading a tokenizer)."""
     spec = get_llm_spec(model_cfg.llm_backbone_id)
     if tokenizer is not None:
         base_vocab, pad_id = tokenizer.vocab_size, tokenizer.pad_token_id
@@ -43,6 +45,9 @@ def vla_config(
         hf_llm_id=spec.hf_llm_id,
         norm_stats=norm_stats,
         space_token_id=space_id,
+        action_head=action_head,
+        action_chunk=action_chunk,
+        action_dim=action_dim,
     )
 
 

@@ -20,6 +20,7 @@ from transformers import initialization as init
 from transformers.cache_utils import Cache, StaticCache
 from transformers.modeling_outputs import ModelOutput
 
+from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_action_head, parallel_attention_mask
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
 from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.projectors import build_projector
@@ -41,6 +42,10 @@ class PrismaticCausalLMOutputWithPast(ModelOutput):
     projector_features: torch.FloatTensor | None = None
     labels: torch.LongTensor | None = None
     attention_mask: torch.LongTensor | None = None
+    #: parallel heads: the placeholders' outputs for metrics (``logits`` [B, K x D, V] of ``tokens-parallel``,
+    #: normalized ``actions`` [B, K, D] of ``l1``) and their targets
+    action_outputs: dict[str, torch.Tensor] | None = None
+    action_labels: torch.LongTensor | None = None
 
 
 def splice_patches(text: torch.Tensor, patches: torch.Tensor, insert_after: torch.Tensor) -> torch.Tensor:
@@ -86,6 +91,8 @@ class PrismaticPreTrainedModel(PreTrainedModel):
             for name in ("pos_embed", "cls_token", "reg_token"):
                 if getattr(module, name, None) is not None:
                     init.trunc_normal_(getattr(module, name), std=std)
+        elif isinstance(module, ActionHead):
+            init.normal_(module.queries, std=std)
         elif hasattr(module, "latent") and hasattr(module, "kv"):  # timm's attention-pool (MAP) head
             init.trunc_normal_(module.latent, std=module.latent_dim ** -0.5)
         else:
@@ -244,10 +251,74 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
     config: OpenVLAConfig
 
     def __init__(self, config: OpenVLAConfig) -> None:
+        if config.action_head in PARALLEL_HEADS and not config.action_dim:
+            raise ValueError(f"action_head={config.action_head!r} needs action_dim (the placeholders per chunk step)")
+        if config.action_head in PARALLEL_HEADS and config.text_config._attn_implementation == "flash_attention_2":
+            raise ValueError(f"action_head={config.action_head!r} decodes with a 4-D bidirectional mask, which "
+                             f"flash_attention_2 does not take: use attn_implementation sdpa or eager")
         super().__init__(config)
         self.norm_stats = config.norm_stats or {}
         # The action ids sit below the padded vocab: base vocab = padded size - pad_to_multiple_of (SPEC §1).
         self.action_tokenizer = ActionTokenizer(self.base_vocab_size, n_bins=config.n_action_bins)
+        head = build_action_head(config.action_head, config.action_chunk, config.action_dim or 0,
+                                 config.text_config.hidden_size, self.language_model.get_output_embeddings(),
+                                 self.base_vocab_size - config.n_action_bins, config.n_action_bins)
+        if head is not None:
+            self.action_head = head
+            self.post_init()
+
+    @property
+    def parallel(self) -> bool:
+        return self.config.action_head in PARALLEL_HEADS
+
+    @property
+    def placeholder_id(self) -> int:
+        """Placeholders are written as the pad id with attention 1 (their embeddings are the head's queries)."""
+        return int(self.config.pad_token_id)
+
+    def forward(self, input_ids: torch.LongTensor | None = None, attention_mask: torch.Tensor | None = None,
+                pixel_values: torch.FloatTensor | None = None, labels: torch.LongTensor | None = None,
+                actions: torch.FloatTensor | None = None, num_items_in_batch: torch.Tensor | None = None,
+                **kwargs: Any) -> PrismaticCausalLMOutputWithPast:
+        """The release's forward for the ``tokens`` head; one bidirectional pass over the placeholders for the
+        parallel heads (``labels`` hold the action ids at the placeholders, ``actions`` the normalized targets)."""
+        if not self.parallel or pixel_values is None or kwargs.get("cache") is not None:
+            if num_items_in_batch is not None:
+                kwargs["num_items_in_batch"] = num_items_in_batch
+            return super().forward(input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values,
+                                   labels=labels, **kwargs)
+        if attention_mask is None:
+            attention_mask = torch.ones_like(input_ids)
+        text_actions = (input_ids == self.placeholder_id) & attention_mask.bool()
+        n_actions = self.config.action_chunk * self.config.action_dim
+        if (text_actions.sum(1) != n_actions).any():
+            raise ValueError(f"every row needs {n_actions} placeholders (action_chunk x action_dim) after its prompt, "
+                             f"got {text_actions.sum(1).tolist()}; build inputs with the model's processor / the "
+                             f"RLDSBatchTransform of this head")
+        batch = input_ids.shape[0]
+        projected = self.embed_images(pixel_values)
+        text_embeds = self.get_input_embeddings()(input_ids)
+        queries = self.action_head.queries.to(text_embeds.dtype).repeat(batch, 1)
+        text_embeds = text_embeds.masked_scatter(text_actions[..., None], queries)
+        insert_after = first_attended_index(attention_mask, batch, input_ids.device)
+        mm_embeds = splice_patches(text_embeds, projected.to(text_embeds.dtype), insert_after)
+        n_patches = projected.shape[1]
+        ones = torch.ones(batch, n_patches, dtype=attention_mask.dtype, device=attention_mask.device)
+        mm_mask = splice_patches(attention_mask, ones, insert_after)
+        positions = splice_patches(text_actions, torch.zeros_like(ones, dtype=torch.bool), insert_after)
+        position_ids = (mm_mask.long().cumsum(-1) - 1).clamp(min=0)
+        mask4d = parallel_attention_mask(mm_mask, positions, mm_embeds.dtype)
+        out = self.language_model.model(inputs_embeds=mm_embeds, attention_mask=mask4d, position_ids=position_ids)
+        hidden = out.last_hidden_state[positions].view(batch, n_actions, -1)
+        loss, outputs, action_labels = None, None, None
+        if labels is not None:
+            action_labels = labels[text_actions].view(batch, n_actions)
+            loss, outputs = self.action_head.loss(hidden, {"labels": action_labels, "actions": actions},
+                                                  num_items_in_batch)
+        else:
+            outputs = self.action_head.predict(hidden)
+        return PrismaticCausalLMOutputWithPast(loss=loss, attention_mask=mm_mask, action_outputs=outputs,
+                                               action_labels=action_labels)
 
     @property
     def base_vocab_size(self) -> int:
@@ -353,16 +424,38 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         if input_ids is None or pixel_values is None:
             raise ValueError("predict_action needs input_ids and pixel_values (use the model's PrismaticProcessor)")
         key = self.get_unnorm_key(unnorm_key)
-        action_dim = self.get_action_dim(key)
+        action_dim, chunk = self.get_action_dim(key), self.config.action_chunk
+        if self.parallel and action_dim != self.config.action_dim:
+            raise ValueError(f"unnorm_key {key!r} has {action_dim}-D actions but this {self.config.action_head} head "
+                             f"predicts {self.config.action_dim}-D ones; pick the statistics it was trained with")
         ids, mask = self._left_align(input_ids, attention_mask)
         pixel_values = pixel_values.to(device=self.device, dtype=self.vision_dtype)
-        sampling = {k: v for k, v in generate_kwargs.items() if not (k == "do_sample" and v is False)}
-        if use_generate or sampling:
-            tokens = self.generate_action_tokens(ids, mask, pixel_values, action_dim, **generate_kwargs)
+        if self.parallel:
+            normalized = self.parallel_actions(ids, mask, pixel_values)
+            actions = unnormalize_actions(normalized, self.get_action_stats(key))
         else:
-            tokens = self.greedy_action_tokens(ids, mask, pixel_values, action_dim)
-        actions = self.decode_actions(tokens.cpu().numpy(), key)
+            sampling = {k: v for k, v in generate_kwargs.items() if not (k == "do_sample" and v is False)}
+            if use_generate or sampling:
+                tokens = self.generate_action_tokens(ids, mask, pixel_values, chunk * action_dim, **generate_kwargs)
+            else:
+                tokens = self.greedy_action_tokens(ids, mask, pixel_values, chunk * action_dim)
+            actions = self.decode_actions(tokens.cpu().numpy().reshape(-1, chunk, action_dim), key)
+        if chunk == 1:
+            actions = actions[:, 0]  # the release's (B, D)
         return actions[0] if actions.shape[0] == 1 and input_ids.shape[0] == 1 else actions
+
+    @torch.inference_mode()
+    def parallel_actions(self, ids: torch.LongTensor, mask: torch.Tensor, pixel_values: torch.FloatTensor
+                         ) -> np.ndarray:
+        """Normalized actions ``[B, K, D]`` of a parallel head in one forward pass over appended placeholders."""
+        n = self.config.action_chunk * self.config.action_dim
+        holders = torch.full((ids.shape[0], n), self.placeholder_id, dtype=ids.dtype, device=ids.device)
+        ids = torch.cat([ids, holders], dim=1)
+        mask = torch.cat([mask, torch.ones_like(holders, dtype=mask.dtype)], dim=1)
+        out = self(input_ids=ids, attention_mask=mask, pixel_values=pixel_values).action_outputs
+        if "tokens" in out:
+            return self.action_tokenizer.decode(out["tokens"].cpu().numpy())
+        return out["actions"].float().cpu().numpy()
 
     @property
     def vision_dtype(self) -> torch.dtype:

@@ -109,7 +109,8 @@ def create_app(
             "max_body_bytes": max_body_bytes,
             "max_image_side": max_image_side,
             "act_request": ACT_SCHEMA,
-            "act_response": "JSON array of action_dim floats (un-normalized with unnorm_key's statistics)",
+            "act_response": ("JSON array of action_dim floats (un-normalized with unnorm_key's statistics); "
+                             "for action_chunk K > 1 an array of K such arrays, to execute in order"),
         }
 
     @app.post("/act")

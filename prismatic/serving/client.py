@@ -56,7 +56,8 @@ class PolicyClient:
             self.headers[API_KEY_HEADER] = api_key
 
     def act(self, image: Any, instruction: str, unnorm_key: str | None = None) -> np.ndarray:
-        """The action (float64, ``(action_dim,)``) for one RGB frame (uint8 ``H x W x 3`` array or PIL image)."""
+        """The action (float64, ``(action_dim,)``; ``(K, action_dim)`` from a chunked model) for one RGB frame
+        (uint8 ``H x W x 3`` array or PIL image)."""
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
             raise ValueError(f"image must be a uint8 H x W x 3 RGB array, got dtype {image.dtype} and shape "
@@ -113,3 +114,32 @@ def _error_text(response: requests.Response) -> str:
     if isinstance(body, dict) and "detail" in body:
         return str(body["detail"])
     return str(body)[:500]
+
+
+class OpenLoopChunks:
+    """Steps through a chunked policy's answers: the first ``execute_steps`` actions of each chunk are executed
+    open-loop, then the policy is queried again (a ``(action_dim,)`` answer is a chunk of one).
+
+        stepper = OpenLoopChunks(lambda: client.act(camera.read(), "pick up the cup"), execute_steps=4)
+        while running: robot.apply(stepper.next_action())
+    """
+
+    def __init__(self, query: Any, execute_steps: int | None = None) -> None:
+        if execute_steps is not None and execute_steps < 1:
+            raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
+        self.query, self.execute_steps = query, execute_steps
+        self._pending: list[np.ndarray] = []
+
+    def next_action(self) -> np.ndarray:
+        if not self._pending:
+            chunk = np.asarray(self.query(), dtype=np.float64)
+            chunk = chunk[None] if chunk.ndim == 1 else chunk
+            if self.execute_steps is not None and self.execute_steps > len(chunk):
+                raise ValueError(f"execute_steps={self.execute_steps} exceeds the policy's chunk of {len(chunk)}")
+            self._pending = list(chunk[: self.execute_steps or len(chunk)])
+        return self._pending.pop(0)
+
+    def reset(self) -> None:
+        """Drop what is left of the current chunk (a new episode, or a replanning event)."""
+        self._pending = []
+

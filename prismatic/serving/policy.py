@@ -122,11 +122,18 @@ class Policy:
         """The statistics key to use; a ``ValueError`` listing the valid keys when it is unknown or ambiguous."""
         return self.model.get_unnorm_key(unnorm_key)
 
+    @property
+    def action_chunk(self) -> int:
+        """Actions per query (K); an ``/act`` reply is ``[K, D]`` when K > 1, ``(D,)`` as the release's otherwise."""
+        return int(getattr(self.model.config, "action_chunk", 1))
+
     def metadata(self) -> dict[str, Any]:
         return {
             "model": self.name,
             "unnorm_keys": self.unnorm_keys,
             "action_dim": self.action_dims,
+            "action_chunk": self.action_chunk,
+            "action_head": getattr(self.model.config, "action_head", "tokens"),
             "precision": self.precision,
             "device": str(self.device),
             "center_crop": self.center_crop,
@@ -137,7 +144,8 @@ class Policy:
     def predict(
         self, images: Sequence[np.ndarray], instructions: Sequence[str], unnorm_key: str | None = None
     ) -> np.ndarray:
-        """Actions ``[B, action_dim]`` for a batch, in the calling thread (serialized with the worker)."""
+        """Actions ``[B, action_dim]`` (``[B, K, action_dim]`` for a chunked model) for a batch, in the calling
+        thread (serialized with the worker)."""
         if len(images) != len(instructions) or not images:
             raise ValueError(f"need as many images as instructions (at least one), got {len(images)} and "
                              f"{len(instructions)}")
@@ -147,7 +155,8 @@ class Policy:
         with self._model_lock:
             inputs = self.processor(prompts, frames).to(self.device)
             actions = self.model.predict_action(**inputs, unnorm_key=key)
-        return np.asarray(actions, dtype=np.float64).reshape(len(images), -1)
+        shape = (self.action_chunk, -1) if self.action_chunk > 1 else (-1,)
+        return np.asarray(actions, dtype=np.float64).reshape(len(images), *shape)
 
     def warmup(self, timeout: float | None = 600.0) -> float:
         """One prediction on a gray frame through the worker, so the first real request doesn't pay for lazy

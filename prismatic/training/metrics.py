@@ -67,6 +67,37 @@ class ActionMetrics:
         if loss_sum is not None:
             self.sums[-1, 0] += loss_sum.detach().double()
 
+    @torch.no_grad()
+    def add_parallel(self, outputs: dict[str, torch.Tensor], action_labels: torch.Tensor, dataset_ids: torch.Tensor,
+                     loss_sum: torch.Tensor | None = None) -> None:
+        """Add one micro-batch of a parallel head: ``outputs["logits"]`` ``[B, K x D, V]`` (``tokens-parallel``) or
+        ``outputs["actions"]`` ``[B, K, D]`` normalized (``l1``: its accuracy is the share of actions that land in
+        the target's bin), against the action ids ``action_labels`` ``[B, K x D]`` (no shift)."""
+        if "logits" in outputs:
+            preds = outputs["logits"].argmax(dim=-1)
+            l1 = (self._decode(preds) - self._decode(action_labels)).abs()
+        else:
+            actions = outputs["actions"].reshape(action_labels.shape).double()
+            preds = self._encode(actions)
+            l1 = (actions - self._decode(action_labels)).abs()
+        correct = (preds == action_labels)
+        n = action_labels.shape[1]
+        per_sample = torch.stack([
+            torch.zeros(action_labels.shape[0], dtype=torch.float64, device=l1.device),
+            torch.full((action_labels.shape[0],), float(n), dtype=torch.float64, device=l1.device),
+            torch.full((action_labels.shape[0],), float(n), dtype=torch.float64, device=l1.device),
+            correct.sum(1).double(), l1.sum(1), torch.ones(action_labels.shape[0], dtype=torch.float64, device=l1.device),
+        ], dim=1).to(self.sums.device)
+        self.sums[:-1].index_add_(0, dataset_ids.to(self.sums.device), per_sample)
+        self.sums[-1] += per_sample.sum(0)
+        if loss_sum is not None:
+            self.sums[-1, 0] += loss_sum.detach().double()
+
+    def _encode(self, actions: torch.Tensor) -> torch.Tensor:
+        """SPEC §2's encoding on the device: ``V - digitize(clip(a), bins)``."""
+        bins = torch.as_tensor(self.tok.bins, dtype=torch.float64, device=actions.device)
+        return self.tok.vocab_size - torch.bucketize(actions.clamp(-1, 1), bins, right=True)
+
     def reduce(self, across_ranks: bool = True) -> dict[str, float]:
         """All-reduce the sums (a collective when ``across_ranks``: every rank calls it), read them to the host
         once, and reset.

@@ -25,6 +25,7 @@ from torch.distributed.checkpoint.state_dict import StateDictOptions, set_model_
 
 from prismatic.conf.models import ModelConfig
 from prismatic.conf.vla import VLAConfig
+from prismatic.models.action_heads import PARALLEL_HEADS, check_head
 from prismatic.models.checkpoint import STATISTICS_FILE, check_checkpoint_dir, load_checkpoint
 from prismatic.models.configuration_prismatic import OpenVLAConfig
 from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
@@ -66,18 +67,28 @@ def starting_config(vla: VLAConfig, pretrained_checkpoint: Path | None, tokenize
     """Config and processor of the starting model (cheap: no weights)."""
     if pretrained_checkpoint is not None:
         path = check_checkpoint_dir(pretrained_checkpoint)
-        return OpenVLAConfig.from_pretrained(path), PrismaticProcessor.from_pretrained(path)
+        return OpenVLAConfig.from_pretrained(path, **head_fields(vla)), PrismaticProcessor.from_pretrained(path)
     model_cfg = ModelConfig.named(vla.base_vlm)
     tokenizer = build_tokenizer(model_cfg, tokenizer_path)
-    config = vla_config(model_cfg, norm_stats={}, tokenizer=tokenizer)
+    config = vla_config(model_cfg, norm_stats={}, tokenizer=tokenizer, **head_fields(vla))
     return config, build_processor(config, tokenizer)
+
+
+def head_fields(vla: VLAConfig) -> dict[str, Any]:
+    """The experiment's action head, as config fields (a released checkpoint gets a new head this way)."""
+    check_head(vla.action_head)
+    if vla.action_chunk < 1:
+        raise ValueError(f"action_chunk must be >= 1, got {vla.action_chunk}")
+    return {"action_head": vla.action_head, "action_chunk": vla.action_chunk,
+            "action_dim": vla.action_dim if vla.action_head in PARALLEL_HEADS else None}
 
 
 def starting_weights(vla: VLAConfig, pretrained_checkpoint: Path | None, config: OpenVLAConfig,
                      pretrained: dict[str, Any] | None = None) -> OpenVLAForActionPrediction:
     """The real starting model on the CPU (rank 0 only)."""
     if pretrained_checkpoint is not None:
-        model, _ = load_checkpoint(pretrained_checkpoint, dtype=parse_dtype(vla.load_dtype) or "auto")
+        model, _ = load_checkpoint(pretrained_checkpoint, dtype=parse_dtype(vla.load_dtype) or "auto",
+                                   **head_fields(vla))
         return model
     model = build_vla(config)
     sources = {k: v for k, v in (pretrained or {}).items() if v}

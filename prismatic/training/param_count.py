@@ -8,11 +8,18 @@ from prismatic.models.materialize import build_vla, vla_config
 from prismatic.training.stages import LoRAConfig, apply_stage, count_parameters
 
 
-def count(model_id: str, strategy: str, lora_rank: int = 32) -> dict[str, object]:
-    model = build_vla(vla_config(ModelConfig.named(model_id)), device="meta")
+def count(model_id: str, strategy: str, lora_rank: int = 32, head: str = "tokens", action_chunk: int = 1,
+          action_dim: int = 7) -> dict[str, object]:
+    parallel = head != "tokens"
+    config = vla_config(ModelConfig.named(model_id), action_head=head, action_chunk=action_chunk,
+                        action_dim=action_dim if parallel else None)
+    model = build_vla(config, device="meta")
+    head_params = sum(p.numel() for p in model.action_head.parameters()) if parallel else 0
     model = apply_stage(model, strategy, LoRAConfig(rank=lora_rank))
     total, trainable = count_parameters(model)
     out: dict[str, object] = {"model": model_id, "strategy": strategy, "total_params": total, "trainable_params": trainable}
     if strategy == "lora":
         out["lora_rank"] = lora_rank
+    if parallel:
+        out.update(head=head, action_chunk=action_chunk, head_params=head_params)
     return out

@@ -31,8 +31,10 @@ def _last_layer_params(model: nn.Module) -> list[nn.Parameter]:
 
 
 def linear_module_names(model: nn.Module) -> list[str]:
-    """Every ``nn.Linear`` in the model, by full name (peft's ``all-linear`` would skip the LM head)."""
-    return [name for name, module in model.named_modules() if isinstance(module, nn.Linear)]
+    """Every ``nn.Linear`` of the VLM, by full name (peft's ``all-linear`` would skip the LM head); an action head
+    is left out: it is new, so it trains in full."""
+    return [name for name, module in model.named_modules()
+            if isinstance(module, nn.Linear) and not name.startswith("action_head")]
 
 
 def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) -> nn.Module:
@@ -46,6 +48,7 @@ def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) ->
         peft_cfg = LoraConfig(
             r=lora.rank, lora_alpha=lora.alpha if lora.alpha is not None else min(lora.rank, 16),
             lora_dropout=lora.dropout, target_modules=linear_module_names(model), init_lora_weights=lora.init,
+            modules_to_save=["action_head"] if hasattr(model, "action_head") else None,
         )
         return get_peft_model(model, peft_cfg)
 

@@ -19,7 +19,6 @@ from typing import Any, Iterator, Sequence
 
 import torch
 from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from prismatic.conf.vla import VLAConfig
 from prismatic.training import distributed
@@ -31,6 +30,7 @@ from prismatic.training.model_init import build_quantized_model, build_sharded_m
 from prismatic.training.optim import build_optimizer, build_scheduler
 from prismatic.training.runs import check_resume_compatible, export_run, save_run_config
 from prismatic.training.stages import count_parameters
+from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets import PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
 from prismatic.vla.datasets.normalization import save_dataset_statistics
 
@@ -201,7 +201,8 @@ def train(cfg: TrainConfig) -> Path:
     adapters_only = vla.stage == "lora" and cfg.pretrained_checkpoint is not None
     batches = micro_batch_stream(dataset, vla, processor, metrics)
     recent_accuracy: deque[float] = deque(maxlen=vla.accuracy_window)
-    progress = tqdm(total=max_steps, initial=step, desc=run_id, disable=not ctx.is_main)
+    # a bar on a terminal; in a log file or pipe, a status line every 30 s ($PRISMATIC_PROGRESS_INTERVAL)
+    progress = progress_bar(total=max_steps, initial=step, desc=run_id, disable=not ctx.is_main)
 
     # === The loop: accumulate micro-batches, clip, step, log, save ===
     while step < max_steps:
@@ -217,8 +218,8 @@ def train(cfg: TrainConfig) -> Path:
         row.update(step=step, lr=scheduler.get_last_lr()[0], grad_norm=float(grad_norm), step_time=step_time,
                    samples_per_sec=row["samples"] / step_time, epoch=step / steps_per_epoch)
         logger.log(row)
-        progress.update(1)
-        progress.set_postfix(loss=f"{row['loss']:.4f}", acc=f"{row.get('action_accuracy', 0):.3f}")
+        progress.set_postfix(loss=f"{row['loss']:.4f}", acc=f"{row.get('action_accuracy', 0):.3f}", refresh=False)
+        progress.update(1)  # after the postfix, so a line written now shows this step's loss
         recent_accuracy.append(row.get("action_accuracy", 0.0))
 
         reached = (vla.target_action_accuracy is not None and len(recent_accuracy) == recent_accuracy.maxlen

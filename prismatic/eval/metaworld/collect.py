@@ -22,11 +22,10 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
-from tqdm import tqdm
-
 from prismatic.eval.metaworld.dataset import write_dataset
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA, TASK_INSTRUCTIONS
 from prismatic.eval.metaworld.experts import expert_episodes
+from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets.rlds.writer import encode_png_frames
 
 DEFAULT_TASKS = "window-open-v3,button-press-topdown-v3,drawer-open-v3"
@@ -95,7 +94,8 @@ def collect(
         raise ValueError(f"unknown task(s) {unknown}; tasks with instructions: {sorted(TASK_INSTRUCTIONS)}")
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     stats = {task: {"episodes": 0, "steps": 0, "seconds": 0.0} for task in tasks}
-    bar = tqdm(total=len(tasks) * episodes_per_task, desc=f"expert episodes ({workers} workers)", unit="episode")
+    bar = progress_bar(total=len(tasks) * episodes_per_task, desc=f"expert episodes ({workers} workers)",
+                       unit="episode")
     start = time.perf_counter()
 
     def episodes() -> Iterator[dict[str, Any]]:
@@ -103,12 +103,12 @@ def collect(
             stats[task]["episodes"] += 1
             stats[task]["steps"] += len(episode["steps"]["action"])
             stats[task]["seconds"] = time.perf_counter() - start
-            bar.set_postfix_str(task)
+            bar.set_postfix_str(task, refresh=False)  # update() redraws, with this postfix
             bar.update()
             yield episode
 
     with bar:
-        path = write_dataset(episodes(), out, size=size, overwrite=overwrite)
+        path = write_dataset(episodes(), out, size=size, overwrite=overwrite, progress=False)  # one bar: this one
     for task, s in stats.items():
         print(f"{task}: {s['episodes']} episodes, {s['steps']} steps, done after {s['seconds']:.1f} s")
     print(f"wrote {path}")

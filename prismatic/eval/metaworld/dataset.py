@@ -66,10 +66,11 @@ def step_features(size: int = 128) -> dict[str, Any]:
 
 
 def write_dataset(
-    episodes: Iterable[dict[str, Any]], data_dir: str | os.PathLike, *, size: int = 128, overwrite: bool = False
+    episodes: Iterable[dict[str, Any]], data_dir: str | os.PathLike, *, size: int = 128, overwrite: bool = False,
+    progress: bool = True,
 ) -> Path:
     """Write episodes (as :func:`~prismatic.eval.metaworld.experts.expert_episodes` yields them) as
-    ``data_dir/metaworld_mt/1.0.0``; returns that folder."""
+    ``data_dir/metaworld_mt/1.0.0``; returns that folder. ``progress``: the writer's bar of episodes written."""
     return write_rlds_dataset(
         episodes,
         data_dir,
@@ -79,6 +80,7 @@ def write_dataset(
         version=DATASET_VERSION,
         description="Meta-World MT1 scripted-expert demonstrations (successful episodes, training goals).",
         overwrite=overwrite,
+        progress=progress,
     )
 
 

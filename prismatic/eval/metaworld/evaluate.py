@@ -29,9 +29,9 @@ from typing import Any, Iterable, Mapping, Optional, Protocol, Sequence
 
 import numpy as np
 from PIL import Image
-from tqdm import tqdm
 
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA, MetaWorldEnv, instruction_for, to_env_action
+from prismatic.util.progress import progress_bar
 
 GIF_FRAME_MS = 40
 
@@ -119,7 +119,7 @@ def evaluate(
     envs: list[Optional[MetaWorldEnv]] = [None] * n_slots
     running: list[Optional[_Episode]] = [None] * n_slots
     start_time = time.perf_counter()
-    bar = tqdm(total=len(queue), desc="evaluating", unit="episode", disable=not progress)
+    bar = progress_bar(total=len(queue), desc="evaluating", unit="episode", disable=not progress)
 
     def start_next(slot: int) -> None:
         if not queue:
@@ -149,9 +149,9 @@ def evaluate(
             saved[episode.task][outcome] += 1
             name = f"{episode.task}_ep{episode.index:02d}_{outcome}.gif"
             videos[episode.task].append(str(write_gif(episode.frames, Path(video_dir) / name)))
-        bar.update()
         bar.set_postfix_str(f"{episode.task} {sum(o['success'] for o in outcomes[episode.task])}/"
-                            f"{len(outcomes[episode.task])}")
+                            f"{len(outcomes[episode.task])}", refresh=False)
+        bar.update()  # after the postfix, so the bar shows this episode's outcome
 
     try:
         for slot in range(n_slots):

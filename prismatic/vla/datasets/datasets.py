@@ -55,6 +55,8 @@ class RLDSBatchTransform:
     every position but the action tokens and EOS set to -100 (with ``predict_stop_token=False`` EOS is ignored
     too). ``pixel_values = image_transform(PIL image of the current primary frame)``. The action ids are those of
     the current step and, when the pipeline has a future action window, the following steps, flattened.
+    With ``placeholder_id`` (the parallel action heads) the action positions hold that id instead, EOS is dropped,
+    and ``actions`` holds the normalized targets (flattened ``K x D``).
     """
 
     def __init__(
@@ -65,6 +67,7 @@ class RLDSBatchTransform:
         prompt_fn: Callable[[str], str] = vla_prompt,
         predict_stop_token: bool = True,
         image_key: str = "image_primary",
+        placeholder_id: int | None = None,
     ) -> None:
         self.action_tokenizer = action_tokenizer
         self.base_tokenizer = base_tokenizer
@@ -72,6 +75,8 @@ class RLDSBatchTransform:
         self.prompt_fn = prompt_fn
         self.predict_stop_token = predict_stop_token
         self.image_key = image_key
+        #: parallel action heads: the action positions hold this id (the pad id) and EOS is not predicted
+        self.placeholder_id = placeholder_id
         self.space_id = int(base_tokenizer.convert_tokens_to_ids("▁"))
         unk = getattr(base_tokenizer, "unk_token_id", None)
         if unk is not None and self.space_id == unk and base_tokenizer.convert_ids_to_tokens(unk) != "▁":
@@ -97,18 +102,23 @@ class RLDSBatchTransform:
         action_ids = self.action_tokenizer.encode(action).reshape(-1).tolist()
 
         prompt_ids = self.prompt_ids(_to_str(sample["language_instruction"]))
-        input_ids = prompt_ids + [self.space_id] + action_ids + [self.eos_id]
-        labels = list(input_ids)
-        n_supervised = len(action_ids) + 1
-        labels[: len(labels) - n_supervised] = [IGNORE_INDEX] * (len(labels) - n_supervised)
-        if not self.predict_stop_token:
-            labels[-1] = IGNORE_INDEX
-        return {
-            "pixel_values": self.image_transform(Image.fromarray(frame)),
-            "input_ids": torch.tensor(input_ids, dtype=torch.long),
-            "labels": torch.tensor(labels, dtype=torch.long),
-            "dataset_name": _to_str(sample["dataset_name"]),
-        }
+        out: dict[str, Any] = {"pixel_values": self.image_transform(Image.fromarray(frame)),
+                               "dataset_name": _to_str(sample["dataset_name"])}
+        if self.placeholder_id is not None:
+            # One placeholder per action element; labels carry the action ids there, ``actions`` the targets.
+            input_ids = prompt_ids + [self.space_id] + [self.placeholder_id] * len(action_ids)
+            labels = [IGNORE_INDEX] * (len(prompt_ids) + 1) + action_ids
+            out["actions"] = torch.from_numpy(np.clip(action.reshape(-1), -1, 1))
+        else:
+            input_ids = prompt_ids + [self.space_id] + action_ids + [self.eos_id]
+            labels = list(input_ids)
+            n_supervised = len(action_ids) + 1
+            labels[: len(labels) - n_supervised] = [IGNORE_INDEX] * (len(labels) - n_supervised)
+            if not self.predict_stop_token:
+                labels[-1] = IGNORE_INDEX
+        out["input_ids"] = torch.tensor(input_ids, dtype=torch.long)
+        out["labels"] = torch.tensor(labels, dtype=torch.long)
+        return out
 
 
 @dataclasses.dataclass
@@ -162,13 +172,16 @@ class PaddedCollatorForActionPrediction:
             pixel_values: Any = {k: torch.stack([inst["pixel_values"][k] for inst in instances]) for k in first}
         else:
             pixel_values = torch.stack([torch.as_tensor(inst["pixel_values"]) for inst in instances])
-        return {
+        batch = {
             "pixel_values": pixel_values,
             "input_ids": ids_b,
             "attention_mask": attention_mask,
             "labels": lab_b,
             "dataset_names": [str(inst.get("dataset_name", "")) for inst in instances],
         }
+        if "actions" in instances[0]:
+            batch["actions"] = torch.stack([torch.as_tensor(inst["actions"], dtype=torch.float32) for inst in instances])
+        return batch
 
 
 def _distributed_rank_and_size() -> tuple[int, int]:

@@ -29,8 +29,8 @@ from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 import tensorflow_datasets as tfds
-from tqdm import tqdm
 
+from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets.normalization import NormalizationType, default_action_mask, write_json_atomic
 from prismatic.vla.datasets.rlds import reader
 from prismatic.vla.datasets.rlds.tf_setup import graph_fn, tf
@@ -159,7 +159,8 @@ def compute_statistics(
     """Statistics of trajectories in the common schema (one pass, with a progress bar)."""
     actions, proprios = [], []
     ds = trajectories.map(graph_fn(lambda t: {"action": t["action"], "proprio": t["observation"]["proprio"]}))
-    for traj in tqdm(ds.as_numpy_iterator(), total=total, desc=f"statistics of {name}", unit="episode", leave=False):
+    for traj in progress_bar(ds.as_numpy_iterator(), total=total, desc=f"statistics of {name}", unit="episode",
+                             leave=False):
         actions.append(traj["action"])
         proprios.append(traj["proprio"])
     if not actions:

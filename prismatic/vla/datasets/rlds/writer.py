@@ -20,6 +20,7 @@ instead of the single writer process, where TensorFlow's encoder costs about 7 m
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import shutil
@@ -30,7 +31,9 @@ from typing import Any, Iterable, Iterator, Mapping, Optional
 import numpy as np
 import tensorflow_datasets as tfds
 from tensorflow_datasets.core import utils as tfds_utils
+from tensorflow_datasets.core.utils import tqdm_utils
 
+from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets.rlds.tf_setup import tf  # noqa: F401  (hides GPUs before tfds touches TensorFlow)
 
 Episode = Mapping[str, Any]
@@ -144,12 +147,17 @@ def write_rlds_dataset(
     version: str = "1.0.0",
     description: str = "",
     overwrite: bool = False,
+    progress: bool = True,
 ) -> Path:
     """Write ``episodes`` (one iterable = the ``train`` split, or ``{split: iterable}``) as RLDS dataset
     ``data_dir/name/version``; returns that folder.
 
     ``step_features`` defaults to :func:`infer_step_features` of the first episode. Raises ``FileExistsError``
     when the version folder exists and ``overwrite`` is False (tfds would silently keep the old data).
+
+    ``progress`` shows one bar per split of the episodes written (a status line now and then when stderr is not a
+    terminal: :func:`prismatic.util.progress.progress_bar`); pass False when the caller counts the episodes on a bar
+    of its own. tfds's own bars (splits, examples, shuffling) are always off: they count the same episodes again.
     """
     splits: dict[str, Iterable[Episode]] = dict(episodes) if isinstance(episodes, Mapping) else {"train": episodes}
     target = Path(data_dir) / name / version
@@ -194,7 +202,9 @@ def write_rlds_dataset(
             )
 
         def _split_generators(self, dl_manager: Any) -> dict[str, Any]:
-            return {split: self._generate_examples(it) for split, it in iterators.items()}
+            bars = {split: progress_bar(it, desc=f"writing {builder_name} {split}", unit="episode",
+                                        disable=not progress) for split, it in iterators.items()}
+            return {split: self._generate_examples(bar) for split, bar in bars.items()}
 
         def _generate_examples(self, episodes: Iterator[Episode]) -> Iterator[tuple[str, dict[str, Any]]]:
             count = 0
@@ -210,12 +220,24 @@ def write_rlds_dataset(
                 raise ValueError("a split has no episodes; an RLDS dataset needs at least one per split")
 
     builder = _RLDSBuilder(data_dir=os.fspath(data_dir))
-    with tempfile.TemporaryDirectory(prefix="rlds_writer_") as download_dir:  # tfds wants one; keep it out of data_dir
+    # tfds wants a download folder; keep it out of data_dir
+    with tempfile.TemporaryDirectory(prefix="rlds_writer_") as download_dir, _without_tfds_bars():
         builder.download_and_prepare(
             download_dir=download_dir,
             download_config=tfds.download.DownloadConfig(compute_stats=tfds.download.ComputeStatsMode.SKIP),
         )
     return target
+
+
+@contextlib.contextmanager
+def _without_tfds_bars() -> Iterator[None]:
+    """tfds's progress bars off for the block, then back as they were (tfds has a setter, no getter)."""
+    was = getattr(tqdm_utils, "_active", True)
+    tfds.display_progress_bar(False)
+    try:
+        yield
+    finally:
+        tfds.display_progress_bar(was)
 
 
 def _chain(head: list[Episode], tail: Iterator[Episode]) -> Iterator[Episode]:

@@ -1,0 +1,77 @@
+"""Inference speed of the action heads (``scripts/bench_inference.py --heads ...``): latency per query, actions per
+second and LLM passes per query at each batch size, every head on the same architecture with random weights, all
+timed in turn within one run (so a change in the machine's load affects them alike).
+
+``tokens`` is the release's head and predicts one action per query (``action_dim`` LLM passes); the other heads
+predict ``action_chunk`` actions per query (``tokens-parallel`` and ``l1``: one LLM pass for the whole chunk).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Callable
+
+import torch
+
+from prismatic.bench.inference import bench_norm_stats, make_inputs, median_seconds
+
+ACTION_DIM = 7
+
+
+@dataclass
+class HeadResult:
+    head: str
+    action_chunk: int
+    batch: int
+    latency_s: float
+    actions_per_s: float
+    llm_passes: int
+
+    def row(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def head_model(model_id: str, head: str, chunk: int, device: torch.device, seed: int) -> Any:
+    """A random-weight model of ``model_id`` with ``head`` (no checkpoint, no download)."""
+    from prismatic.conf.models import ModelConfig
+    from prismatic.models.backbones.llm.llama2 import get_llm_spec
+    from prismatic.models.materialize import build_tokenizer, build_vla, vla_config
+
+    model_cfg = ModelConfig.named(model_id)
+    tokenizer = build_tokenizer(model_cfg) if get_llm_spec(model_cfg.llm_backbone_id).tokenizer_path else None
+    config = vla_config(model_cfg, bench_norm_stats(ACTION_DIM), tokenizer, action_head=head, action_chunk=chunk,
+                        action_dim=ACTION_DIM if head != "tokens" else None)
+    torch.manual_seed(seed)
+    return build_vla(config, device=device).eval()
+
+
+def run_heads(model_id: str, heads: list[str], chunk: int, batch_sizes: list[int], iters: int, warmup: int,
+              prompt_len: int, device: torch.device, seed: int = 0, log: Callable[..., Any] = print
+              ) -> list[HeadResult]:
+    models = {head: head_model(model_id, head, 1 if head == "tokens" else chunk, device, seed) for head in heads}
+    ids, pixels = make_inputs(next(iter(models.values())).config, max(batch_sizes), prompt_len, seed + 1)
+    ids, pixels = ids.to(device), pixels.to(device)
+    results = []
+    for batch in batch_sizes:
+        calls = [lambda m=m: m.predict_action(input_ids=ids[:batch], pixel_values=pixels[:batch]) for m in
+                 models.values()]
+        for (head, model), seconds in zip(models.items(), median_seconds(calls, iters, warmup, device)):
+            k = model.config.action_chunk
+            passes = 1 if head != "tokens" else k * ACTION_DIM
+            results.append(HeadResult(head, k, batch, seconds, batch * k / seconds, passes))
+        log(f"# batch {batch} done", flush=True)
+    return results
+
+
+def print_heads_table(results: list[HeadResult]) -> None:
+    print("| head | action chunk | batch | latency per query (s) | actions/s | LLM passes per query |")
+    print("|---|---|---|---|---|---|")
+    for r in results:
+        print(f"| {r.head} | {r.action_chunk} | {r.batch} | {r.latency_s:.4f} | {r.actions_per_s:.1f} | "
+              f"{r.llm_passes} |")
+    for batch in sorted({r.batch for r in results}):
+        rows = {r.head: r for r in results if r.batch == batch}
+        if "tokens" in rows:
+            ratios = ", ".join(f"{h} {r.actions_per_s / rows['tokens'].actions_per_s:.1f}x" for h, r in rows.items()
+                               if h != "tokens")
+            print(f"\nactions/s at batch {batch} relative to tokens: {ratios}")

@@ -1,0 +1,145 @@
+"""Action heads: how the VLA turns the LLM's output into an action chunk of ``K`` steps of ``D`` dimensions.
+
+- ``tokens`` (the release): the ``K x D`` action tokens are generated one at a time (``K x D`` LLM passes).
+- ``tokens-parallel``: the prompt is followed by ``K x D`` *placeholder* positions, decoded in one pass; each
+  placeholder's logits over the 256 action bins give its token.
+- ``l1``: the same placeholders; their final hidden states go through an MLP to ``K x D`` continuous normalized
+  actions, trained with L1 (OpenVLA-OFT's best recipe).
+
+Placeholders enter as **learned query embeddings**, one per slot (``K x D`` of them, owned by the head): they carry
+no content about the answer, only which chunk step and action dimension a slot stands for. OpenVLA-OFT feeds
+zeros instead; we measured that on a small LLM zeros leave every slot identical after the first layer (a zero input
+gives zero queries, keys and values, so each slot averages the same values): the tiny model's L1 head then sat at a
+normalized L1 of about 0.5 for 200 steps, where learned queries break the symmetry from the first step. In the attention mask
+(:func:`parallel_attention_mask`, handed to stock transformers as a 4-D additive mask) the prompt stays causal and
+never sees the placeholders, while every placeholder sees the whole prompt and every other placeholder of its
+row: the chunk is decoded jointly, bidirectionally.
+
+A new head (diffusion, flow matching) implements :class:`ActionHead`: ``loss(hidden, batch)`` for training and
+``predict(hidden)`` for inference, both on the placeholders' final hidden states ``[B, K x D, H]``, and gets a
+branch in :func:`build_action_head`. The model, the data pipeline and the server do not change.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+HEADS = ("tokens", "tokens-parallel", "l1")
+PARALLEL_HEADS = ("tokens-parallel", "l1")
+
+
+def check_head(name: str) -> str:
+    if name not in HEADS:
+        raise ValueError(f"unknown action_head {name!r}; choose one of {HEADS}")
+    return name
+
+
+def parallel_attention_mask(attention_mask: torch.Tensor, action_positions: torch.Tensor, dtype: torch.dtype
+                            ) -> torch.Tensor:
+    """The 4-D additive mask ``[B, 1, L, L]`` of a parallel-decoding sequence.
+
+    ``attention_mask`` ``[B, L]`` is 1 on real positions (prompt, patches and placeholders), ``action_positions``
+    ``[B, L]`` is True on the placeholders. Query i may attend key j when j is real and either j <= i (causal) or
+    both are placeholders; every position also sees itself, so padded rows never softmax over nothing.
+    """
+    real = attention_mask.bool()
+    length = real.shape[1]
+    causal = torch.ones(length, length, dtype=torch.bool, device=real.device).tril()
+    allowed = causal[None] & real[:, None, :]
+    allowed = allowed | (action_positions[:, :, None] & action_positions[:, None, :])
+    allowed = allowed | torch.eye(length, dtype=torch.bool, device=real.device)[None]
+    mask = torch.zeros(allowed.shape, dtype=dtype, device=real.device)
+    mask.masked_fill_(~allowed, torch.finfo(dtype).min)
+    return mask[:, None]
+
+
+class ActionHead(nn.Module):
+    """Maps the placeholders' final hidden states ``[B, K x D, H]`` to actions; see the module docstring.
+
+    ``queries`` ``[K x D, H]`` are the placeholders' input embeddings."""
+
+    def __init__(self, chunk: int, action_dim: int, hidden_size: int) -> None:
+        super().__init__()
+        self.chunk, self.action_dim = chunk, action_dim
+        self.queries = nn.Parameter(torch.randn(chunk * action_dim, hidden_size) * 0.02)
+
+    def loss(self, hidden: torch.Tensor, targets: dict[str, torch.Tensor], num_items: torch.Tensor | None
+             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Summed loss over the batch divided by ``num_items`` (mean when None), and outputs for metrics."""
+        raise NotImplementedError
+
+    def predict(self, hidden: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``{"tokens": [B, K, D]}`` or ``{"actions": [B, K, D]}`` (normalized)."""
+        raise NotImplementedError
+
+
+class ParallelTokenHead(ActionHead):
+    """The LM head's logits over the action bins at each placeholder (no new parameters)."""
+
+    def __init__(self, chunk: int, action_dim: int, hidden_size: int, lm_head: Callable[[torch.Tensor], torch.Tensor],
+                 first_action_id: int, n_action_ids: int) -> None:
+        super().__init__(chunk, action_dim, hidden_size)
+        self._lm_head = [lm_head]  # not a submodule: the weights belong to the language model
+        self.first, self.n = first_action_id, n_action_ids
+
+    def logits(self, hidden: torch.Tensor) -> torch.Tensor:
+        return self._lm_head[0](hidden)
+
+    def loss(self, hidden, targets, num_items):
+        logits = self.logits(hidden).float()
+        labels = targets["labels"]
+        loss = F.cross_entropy(logits.flatten(0, 1), labels.flatten(), reduction="sum")
+        return loss / (num_items if num_items is not None else labels.numel()), {"logits": logits}
+
+    def predict(self, hidden):
+        bins = self.logits(hidden)[..., self.first:self.first + self.n]
+        tokens = bins.argmax(dim=-1) + self.first
+        return {"tokens": tokens.view(hidden.shape[0], self.chunk, self.action_dim)}
+
+
+class L1RegressionHead(ActionHead):
+    """An MLP from each chunk step's ``D`` placeholder states (concatenated, ``D x H``) to its ``D`` actions.
+
+    LayerNorm -> Linear(D H, W) -> GELU -> [Linear(W, W) -> GELU] x ``depth - 1`` -> Linear(W, D), with ``W`` the
+    LLM width: about 150 M parameters on Llama-2 7B with 7-D actions, as OpenVLA-OFT's head.
+    """
+
+    def __init__(self, chunk: int, action_dim: int, hidden_size: int, width: int | None = None, depth: int = 2
+                 ) -> None:
+        super().__init__(chunk, action_dim, hidden_size)
+        width = width or hidden_size
+        layers: list[nn.Module] = [nn.LayerNorm(action_dim * hidden_size), nn.Linear(action_dim * hidden_size, width),
+                                   nn.GELU()]
+        for _ in range(depth - 1):
+            layers += [nn.Linear(width, width), nn.GELU()]
+        layers.append(nn.Linear(width, action_dim))
+        self.mlp = nn.Sequential(*layers)
+
+    def _actions(self, hidden: torch.Tensor) -> torch.Tensor:
+        steps = hidden.reshape(hidden.shape[0], self.chunk, self.action_dim * hidden.shape[-1])
+        return self.mlp(steps.to(self.mlp[1].weight.dtype)).float()
+
+    def loss(self, hidden, targets, num_items):
+        pred = self._actions(hidden)
+        target = targets["actions"].view_as(pred).float()
+        loss = (pred - target).abs().sum()
+        return loss / (num_items if num_items is not None else target.numel()), {"actions": pred}
+
+    def predict(self, hidden):
+        return {"actions": self._actions(hidden).clamp(-1, 1)}
+
+
+def build_action_head(name: str, chunk: int, action_dim: int, hidden_size: int, lm_head: Callable | None,
+                      first_action_id: int, n_action_ids: int) -> ActionHead | None:
+    """The head module of ``name`` (None for the release's autoregressive ``tokens``)."""
+    check_head(name)
+    if name == "tokens":
+        return None
+    if name == "tokens-parallel":
+        return ParallelTokenHead(chunk, action_dim, hidden_size, lm_head, first_action_id, n_action_ids)
+    return L1RegressionHead(chunk, action_dim, hidden_size)
+
