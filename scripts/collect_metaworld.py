@@ -1,8 +1,10 @@
 #!/usr/bin/env python
-"""Collect Meta-World scripted-expert demonstrations as the RLDS dataset ``metaworld_mt``.
+"""Collect Meta-World scripted-expert demonstrations as the RLDS dataset ``metaworld_mt`` (or, with ``--format
+lerobot``, as the LeRobot dataset ``metaworld_mt_lerobot``).
 
     python scripts/collect_metaworld.py --out DATA_DIR [--tasks window-open-v3,button-press-topdown-v3,drawer-open-v3]
         [--episodes-per-task 100] [--size 128] [--seed 0] [--camera close] [--workers N] [--overwrite]
+        [--format rlds|lerobot] [--video-codec av1|h264|h264-rgb|none] [--lerobot-version v3.0|v2.1]
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
 held-out goals of ``2 * seed + 1``), ending episodes on success, keeps the successful ones, and writes
@@ -12,6 +14,10 @@ as the data root and name ``prismatic.eval.metaworld.dataset`` in the trainer's 
 Rollouts are CPU-bound (physics and software rendering, one core each), so tasks run in ``--workers`` processes
 at once (default: one per core); the episodes reach the writer in task order, so the dataset does not depend on
 the number of workers. The collection itself: :mod:`prismatic.eval.metaworld.collect`.
+
+``--format lerobot`` writes ``DATA_DIR/metaworld_mt_lerobot`` (AV1 videos by default, as lerobot does; ``--video-codec
+none`` keeps PNG frames) and trains with ``--dataset_modules prismatic.eval.metaworld.lerobot_dataset --vla.data_mix
+metaworld_mt_lerobot`` (layout: :mod:`prismatic.eval.metaworld.lerobot_dataset`).
 """
 
 from __future__ import annotations
@@ -33,8 +39,19 @@ def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--camera", default=DEFAULT_CAMERA, help="'close' or a Meta-World camera name")
     parser.add_argument("--workers", type=int, default=None, help="rollout processes (default: one per core)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing metaworld_mt/1.0.0")
+    parser.add_argument("--format", choices=("rlds", "lerobot"), default="rlds", help="dataset format to write")
+    parser.add_argument("--video-codec", default="av1", choices=("av1", "h264", "h264-rgb", "none"),
+                        help="--format lerobot: video codec of the frames (none: PNG images in the parquet, lossless)")
+    parser.add_argument("--lerobot-version", default="v3.0", choices=("v3.0", "v2.1"), help="LeRobot layout")
     args = parser.parse_args(argv)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    if args.format == "lerobot":
+        from prismatic.eval.metaworld.lerobot_dataset import collect_lerobot
+
+        return collect_lerobot(args.out, tasks, args.episodes_per_task, size=args.size, seed=args.seed,
+                               camera=args.camera, overwrite=args.overwrite, workers=args.workers,
+                               video_codec=None if args.video_codec == "none" else args.video_codec,
+                               version=args.lerobot_version)
     return collect(args.out, tasks, args.episodes_per_task, size=args.size, seed=args.seed, camera=args.camera,
                    overwrite=args.overwrite, workers=args.workers)
 

@@ -21,6 +21,7 @@ HELP = {
     "scripts/bench_memory.py": "--check-tiny",
     "scripts/bench_train.py": "--batch-size",
     "scripts/collect_metaworld.py": "--episodes-per-task",
+    "scripts/convert_lerobot.py": "to-lerobot",
     "scripts/convert_to_rlds.py": "--episodes",
     "scripts/count_params.py": "--lora-rank",
     "scripts/export_hf.py": "--checkpoint",
@@ -69,3 +70,20 @@ def test_convert_to_rlds_writes_and_prints_the_registration(tmp_path: Path) -> N
     assert again.returncode == 2 and "error: " in again.stderr and "exists" in again.stderr
     bad_name = run(*args, "--name", "My-Robot", check=False)
     assert bad_name.returncode == 2 and "snake_case" in bad_name.stderr
+
+
+def test_convert_lerobot_both_ways_and_errors(tmp_path: Path) -> None:
+    from prismatic.vla.datasets.lerobot.writer import write_lerobot_dataset
+
+    frames = np.zeros((3, 16, 16, 3), np.uint8)
+    write_lerobot_dataset([{"observation.images.top": frames, "action": np.zeros((3, 4), np.float32),
+                            "task": "push the button"}], tmp_path / "lr", fps=10, video_codec=None)
+    out = run("scripts/convert_lerobot.py", "to-rlds", "--lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "rlds"),
+              "--name", "pushed")
+    assert (tmp_path / "rlds" / "pushed" / "1.0.0").is_dir(), out.stdout + out.stderr
+    out = run("scripts/convert_lerobot.py", "to-lerobot", "--data-dir", str(tmp_path / "rlds"), "--name", "pushed",
+              "--out", str(tmp_path / "again"))
+    assert (tmp_path / "again" / "meta" / "info.json").is_file()
+    assert "register_lerobot_dataset(" in out.stdout and "'observation.images.top'" in out.stdout
+    bad = run("scripts/convert_lerobot.py", "snippet", "--lerobot", str(tmp_path), "--name", "x", check=False)
+    assert bad.returncode == 2 and "meta/info.json is missing" in bad.stderr
