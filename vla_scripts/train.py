@@ -20,4 +20,5 @@ from prismatic.training.train import TrainConfig, train
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    logging.getLogger("absl").setLevel(logging.WARNING)  # tfds's "Load dataset info from ..." per dataset read
     train(draccus.parse(TrainConfig))

@@ -11,7 +11,15 @@ import logging
 import os
 from typing import Any, Callable
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "1")  # drop TensorFlow's INFO chatter; warnings and errors stay
+# Quiet start-up, before TensorFlow is imported (both are read when its libraries load); set either to override.
+# TF_CPP_MIN_LOG_LEVEL=1 drops TensorFlow's C++ INFO lines; warnings and errors stay. Since TensorFlow logs through
+# absl, its oneDNN notice ("I0000 ... port.cc] oneDNN custom operations are on ...", after "WARNING: All log
+# messages before absl::InitializeLog() ...", twice per process) ignores that level; TF_ENABLE_ONEDNN_OPTS=0 turns
+# off the oneDNN kernels that notice is about (and the "oneDNN supports DT_UINT8 only on platforms with AVX-512"
+# error line of the first image op): they speed up matmuls and convolutions, which a data pipeline hardly runs.
+# Processes started after this import inherit both.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "1")
+os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
 
 import tensorflow as tf  # noqa: E402
 
