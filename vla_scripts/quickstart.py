@@ -45,7 +45,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true",
                         help="plumbing check: 4 demos, 3 training steps, 2 episodes of at most 20 steps per task")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--head", default="tokens", choices=["tokens", "tokens-parallel", "l1"],
+                        help="action head (prismatic.models.action_heads)")
+    parser.add_argument("--action-chunk", type=int, default=1, help="actions per query (K)")
+    parser.add_argument("--execute-steps", type=int, default=None,
+                        help="actions of each chunk executed open-loop before re-querying (default: all K)")
     args = parser.parse_args(argv)
+    if args.execute_steps is not None and not 1 <= args.execute_steps <= args.action_chunk:
+        parser.error(f"--execute-steps must be between 1 and --action-chunk={args.action_chunk}")
     if args.quick:
         args.episodes_per_task, args.eval_episodes, args.train_steps = 4, 2, args.train_steps or 3
         args.eval_max_steps = args.eval_max_steps or 20
@@ -62,15 +69,21 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
     collect(data_dir, tasks, episodes_per_task, seed=seed)
 
 
-def train_vla(data_dir: Path, run_root: Path, train_steps: int | None) -> tuple[Path, float]:
+def run_name(head: str, chunk: int) -> str:
+    return "metaworld" if (head, chunk) == ("tokens", 1) else f"metaworld-{head}-k{chunk}"
+
+
+def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, head: str = "tokens", chunk: int = 1
+              ) -> tuple[Path, float]:
     """Run ``vla_scripts/train.py`` as a user would; returns the run directory and training minutes."""
-    run_dir = run_root / "metaworld"
+    run_dir = run_root / run_name(head, chunk)
     if (run_dir / "hf" / "config.json").is_file():
         print(f"[2/4] reusing the trained VLA in {run_dir / 'hf'}")
         rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
         return run_dir, sum(r["step_time"] for r in rows) / 60
     cmd = [sys.executable, str(ROOT / "vla_scripts/train.py"), "--vla.type", VLA_TYPE, "--data_root_dir", str(data_dir),
-           "--run_root_dir", str(run_root), "--run_id", "metaworld", "--dataset_modules", f"[{DATASET_MODULE}]",
+           "--run_root_dir", str(run_root), "--run_id", run_dir.name, "--dataset_modules", f"[{DATASET_MODULE}]",
+           "--vla.action_head", head, "--vla.action_chunk", str(chunk), "--vla.action_dim", "4",
            "--wandb", "false", "--data_threads", "2", "--export_dtype", "fp32"]  # evaluated in fp32 on the CPU
     if train_steps is not None:
         cmd += ["--vla.max_steps", str(train_steps)]
@@ -121,7 +134,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     ensure_headless_gl()  # fail now, naming the package to install, not after training
     collect_demonstrations(out / "data", tasks, args.episodes_per_task, args.seed)
-    run_dir, train_minutes = train_vla(out / "data", out / "runs", args.train_steps)
+    run_dir, train_minutes = train_vla(out / "data", out / "runs", args.train_steps, args.head, args.action_chunk)
 
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
     from prismatic.eval.metaworld.experts import ExpertPolicy, RandomPolicy
@@ -138,8 +151,11 @@ def main(argv: list[str] | None = None) -> dict:
             model, processor = load_checkpoint(run_dir / "hf")
             policy, how = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY), "in-process predict_action"
         print(f"[3/4] evaluating the VLA ({how}) on {args.eval_episodes} held-out goals per task")
-        vla = evaluate(policy, tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed, video_dir=out / "videos",
-                       results_path=out / "eval_vla.json")
+        default = run_dir.name == "metaworld"  # the default run keeps the paths of the first release
+        vla = evaluate(policy, tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed,
+                       video_dir=out / "videos" if default else out / "videos" / run_dir.name,
+                       results_path=out / ("eval_vla.json" if default else f"eval_{run_dir.name}.json"),
+                       execute_steps=args.execute_steps)
     finally:
         if server is not None:
             server.terminate()
@@ -162,6 +178,9 @@ def main(argv: list[str] | None = None) -> dict:
                       "random": {"mean_success_rate": random_policy["mean_success_rate"],
                                  "tasks": {t: r["success_rate"] for t, r in random_policy["tasks"].items()}}},
         "policy": how,
+        "head": args.head,
+        "action_chunk": args.action_chunk,
+        "execute_steps": args.execute_steps,
         "checkpoint": str(run_dir / "hf"),
     }
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -21,6 +21,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from prismatic.conf.vla import VLAConfig
+from prismatic.models.action_heads import PARALLEL_HEADS
 from prismatic.training import distributed
 from prismatic.training.checkpointing import CheckpointManager
 from prismatic.training.distributed import DistributedContext
@@ -92,11 +93,15 @@ def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, mic
     per_rank = (supervised / world_size).float()
     for i, batch in enumerate(micro_batches):
         with strategy.no_gradient_sync(model, enabled=i < len(micro_batches) - 1):
+            extra = {"actions": batch["actions"].to(device)} if "actions" in batch else {}
             out = model(input_ids=batch["input_ids"].to(device), attention_mask=batch["attention_mask"].to(device),
                         pixel_values=batch["pixel_values"].to(device), labels=batch["labels"].to(device),
-                        num_items_in_batch=per_rank)
+                        num_items_in_batch=per_rank, **extra)
             out.loss.backward()
-        metrics.add(out.logits, out.labels, batch["dataset_ids"], loss_sum=out.loss.detach() * per_rank)
+        if out.action_outputs is not None:  # a parallel head
+            metrics.add_parallel(out.action_outputs, out.action_labels, batch["dataset_ids"], out.loss.detach() * per_rank)
+        else:
+            metrics.add(out.logits, out.labels, batch["dataset_ids"], loss_sum=out.loss.detach() * per_rank)
     grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], max_grad_norm)
     optimizer.step()
     optimizer.zero_grad(set_to_none=True)
@@ -108,10 +113,14 @@ def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, proce
     """This rank's data stream. Rank 0 goes first, so on a cache miss only it computes the statistics; the other
     ranks wait at a barrier and then read its cache."""
 
+    placeholder = processor.tokenizer.pad_token_id if vla.action_head in PARALLEL_HEADS else None
+
     def make() -> RLDSDataset:
         return RLDSDataset(
             cfg.data_root_dir, vla.data_mix,
-            RLDSBatchTransform(action_tokenizer, processor.tokenizer, processor.image_processor.transform),
+            RLDSBatchTransform(action_tokenizer, processor.tokenizer, processor.image_processor.transform,
+                               placeholder_id=placeholder),
+            future_action_window_size=vla.action_chunk - 1,
             resize_resolution=(image_size, image_size), shuffle_buffer_size=vla.shuffle_buffer_size, train=True,
             image_aug=vla.image_aug, seed=cfg.seed, dataset_modules=cfg.dataset_modules,
             traj_read_threads=cfg.data_threads, traj_transform_threads=cfg.data_threads,

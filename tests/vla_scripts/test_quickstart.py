@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -24,3 +26,18 @@ def test_quickstart_quick_through_the_server(tmp_path) -> None:
     assert (out / "training_curves.png").stat().st_size > 0 and list((out / "videos").glob("*.gif"))
     assert (out / "runs/metaworld/hf/config.json").is_file()
     assert "| **mean** |" in proc.stdout
+
+
+@pytest.mark.slow
+def test_quickstart_quick_with_a_chunked_l1_head(tmp_path) -> None:
+    """The same plumbing with the l1 head on 4-step chunks, 2 executed open-loop per query, in-process."""
+    out = tmp_path / "qs"
+    cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--tasks",
+           "drawer-open-v3", "--head", "l1", "--action-chunk", "4", "--execute-steps", "2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    results = json.loads((out / "results.json").read_text())
+    assert (results["head"], results["action_chunk"], results["execute_steps"]) == ("l1", 4, 2)
+    config = json.loads((out / "runs/metaworld-l1-k4/hf/config.json").read_text())
+    assert (config["action_head"], config["action_chunk"], config["action_dim"]) == ("l1", 4, 4)
+    assert results["tasks"]["drawer-open-v3"]["episodes"] == 2

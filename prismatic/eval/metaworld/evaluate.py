@@ -52,6 +52,8 @@ class _Episode:
     frames: Optional[list[np.ndarray]]
     length: int = 0
     rewards: list[float] = field(default_factory=list)
+    #: actions of the last chunk still to execute open-loop
+    pending: deque = field(default_factory=deque)
 
 
 def _act(policy: BatchPolicy, observations: list[dict[str, np.ndarray]], instructions: list[str]) -> np.ndarray:
@@ -61,8 +63,11 @@ def _act(policy: BatchPolicy, observations: list[dict[str, np.ndarray]], instruc
     else:
         actions = policy.act_batch(images, instructions)
     actions = np.asarray(actions, dtype=np.float32)
-    if actions.shape != (len(images), 4) or not np.all(np.isfinite(actions)):
-        raise ValueError(f"the policy must return finite actions of shape {(len(images), 4)}; got {actions.shape}")
+    if actions.ndim == 2:
+        actions = actions[:, None]  # one action per query: a chunk of one
+    if actions.ndim != 3 or actions.shape[0] != len(images) or actions.shape[2] != 4 or not np.all(np.isfinite(actions)):
+        raise ValueError(f"the policy must return finite actions of shape {(len(images), 4)} or {(len(images), 'K', 4)}"
+                         f" (chunks); got {actions.shape}")
     return actions
 
 
@@ -93,6 +98,7 @@ def evaluate(
     size: int = 128,
     results_path: Optional[str | os.PathLike] = None,
     progress: bool = True,
+    execute_steps: Optional[int] = None,
 ) -> dict[str, Any]:
     """Run ``episodes_per_task`` held-out-goal episodes of each task; return (and optionally save) the results.
 
@@ -107,6 +113,8 @@ def evaluate(
          "mean_success_rate", "mean_success_stderr", "episodes_per_task", "seed", "wall_seconds"}
 
     ``stderr`` is the binomial standard error of a task's rate; the mean's is ``sqrt(sum stderr^2) / #tasks``.
+    A policy that answers chunks ``[B, K, 4]`` has the first ``execute_steps`` (default: all ``K``) actions of each
+    chunk executed open-loop before the episode queries it again.
     """
     tasks = list(tasks)
     instructions = {task: instruction_for(task) for task in tasks}
@@ -158,15 +166,21 @@ def evaluate(
             start_next(slot)
         while any(e is not None for e in running):
             live = [s for s, e in enumerate(running) if e is not None]
-            actions = _act(policy, [running[s].obs for s in live], [instructions[running[s].task] for s in live])
-            for slot, action in zip(live, actions):
+            ask = [s for s in live if not running[s].pending]
+            if ask:
+                chunks = _act(policy, [running[s].obs for s in ask], [instructions[running[s].task] for s in ask])
+                for slot, chunk in zip(ask, chunks):
+                    running[slot].pending.extend(chunk[: execute_steps or len(chunk)])
+            for slot in live:
                 episode = running[slot]
+                action = episode.pending.popleft()
                 obs, reward, terminated, truncated, info = envs[slot].step(to_env_action(action))
                 episode.obs, episode.length = obs, episode.length + 1
                 episode.rewards.append(reward)
                 if episode.frames is not None:
                     episode.frames.append(obs["image"])
                 if terminated or truncated:
+                    episode.pending.clear()
                     finish(episode, bool(info["success"]))
                     start_next(slot)
     finally:

@@ -1,0 +1,83 @@
+"""Action chunks through the serving stack: the policy and the app answer ``[K, D]``, ``/metadata`` says the chunk,
+``OpenLoopChunks`` executes ``execute_steps`` of each chunk before querying again, and the Meta-World harness does
+the same with a chunked policy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from prismatic.conf.models import ModelConfig
+from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
+from prismatic.serving.client import OpenLoopChunks
+from prismatic.serving.policy import Policy
+from tiny_models import TINY_MODEL, random_image, tiny_norm_stats
+
+CHUNK = 3
+
+
+@pytest.fixture(scope="module")
+def chunked_policy():
+    model_cfg = ModelConfig.named(TINY_MODEL)
+    tokenizer = build_tokenizer(model_cfg)
+    config = vla_config(model_cfg, tiny_norm_stats(7), tokenizer, action_head="l1", action_chunk=CHUNK, action_dim=7)
+    torch.manual_seed(0)
+    return Policy(build_vla(config).eval(), build_processor(config, tokenizer))
+
+
+def test_the_app_answers_a_chunk_and_metadata_names_it(chunked_policy, rng) -> None:
+    import json_numpy
+    from fastapi.testclient import TestClient
+
+    from prismatic.serving.app import create_app
+
+    client = TestClient(create_app(chunked_policy))
+    meta = client.get("/metadata").json()
+    assert meta["action_chunk"] == CHUNK and meta["action_head"] == "l1"
+    reply = client.post("/act", content=json_numpy.dumps({"image": random_image(rng, 64), "instruction": "pick it"}))
+    assert reply.status_code == 200
+    chunk = np.asarray(reply.json())
+    assert chunk.shape == (CHUNK, 7) and np.isfinite(chunk).all()
+    direct = chunked_policy.predict([random_image(np.random.default_rng(1), 64)] * 2, ["a", "b"])
+    assert direct.shape == (2, CHUNK, 7)
+
+
+def test_open_loop_chunks_execute_n_steps_then_requery() -> None:
+    calls = []
+
+    def query():
+        calls.append(1)
+        return np.arange(4 * 2, dtype=float).reshape(4, 2) + 100 * len(calls)
+
+    stepper = OpenLoopChunks(query, execute_steps=2)
+    got = [stepper.next_action() for _ in range(5)]
+    assert len(calls) == 3
+    np.testing.assert_array_equal(got[0], [100, 101])
+    np.testing.assert_array_equal(got[2], [200, 201])
+    single = OpenLoopChunks(lambda: np.zeros(7))
+    assert single.next_action().shape == (7,)
+    with pytest.raises(ValueError, match="exceeds the policy's chunk of 4"):
+        OpenLoopChunks(query, execute_steps=5).next_action()
+
+
+class CountingChunkPolicy:
+    """Answers ``[B, K, 4]`` chunks and counts queries."""
+
+    def __init__(self, chunk: int) -> None:
+        self.chunk, self.queries = chunk, 0
+
+    def act_batch(self, images, instructions):
+        self.queries += len(images)
+        return np.zeros((len(images), self.chunk, 4), dtype=np.float32)
+
+
+def test_the_harness_executes_chunks_open_loop() -> None:
+    from prismatic.eval.metaworld.evaluate import evaluate
+
+    steps = 12
+    policy = CountingChunkPolicy(chunk=4)
+    results = evaluate(policy, ["drawer-open-v3"], episodes_per_task=1, max_steps=steps, n_parallel_envs=1,
+                       progress=False, execute_steps=3)
+    assert results["tasks"]["drawer-open-v3"]["mean_episode_length"] == steps
+    assert policy.queries == steps // 3
