@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import random
 import re
 import shutil
@@ -29,6 +30,9 @@ import torch
 import torch.distributed as dist
 import torch.distributed.checkpoint as dcp
 import torch.nn as nn
+from torch.distributed.checkpoint._traverse import set_element
+from torch.distributed.checkpoint.default_planner import DefaultLoadPlanner
+from torch.distributed.checkpoint.metadata import StorageMeta
 from torch.distributed.checkpoint.state_dict import (
     StateDictOptions,
     get_model_state_dict,
@@ -86,6 +90,60 @@ def load_tensors(path: Path) -> dict[str, torch.Tensor]:
         raise ValueError(f"{path} holds more than tensors and plain containers and is not loaded (a pickled object "
                          f"in a run directory could run code); re-create the checkpoint with this version "
                          f"of the trainer ({exc.__class__.__name__}: {str(exc).splitlines()[0][:200]})") from exc
+
+
+#: the few other globals DCP metadata refers to (a layout by name, the checkpoint's path, containers)
+_HARMLESS = {("torch.serialization", "_get_layout"), ("pathlib", "PosixPath"), ("pathlib", "WindowsPath"),
+             ("collections", "OrderedDict"), ("builtins", "set"), ("builtins", "frozenset")}
+
+
+class _MetadataUnpickler(pickle.Unpickler):
+    """DCP's ``.metadata`` is a pickle; this reads it admitting only DCP's own classes and torch's sizes and dtypes,
+    so a crafted file cannot call anything."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        obj = super().find_class(module, name)
+        if module.startswith("torch.distributed.checkpoint.") and isinstance(obj, type):
+            return obj
+        if module == "torch" and (obj is torch.Size or isinstance(obj, (torch.dtype, torch.layout, torch.memory_format))):
+            return obj
+        if (module, name) in _HARMLESS:
+            return obj
+        raise pickle.UnpicklingError(f"{module}.{name} is not allowed in a checkpoint's metadata")
+
+
+class SafeReader(dcp.FileSystemReader):
+    """A DCP reader that refuses anything but checkpoint metadata in ``.metadata`` (see :class:`_MetadataUnpickler`)."""
+
+    def read_metadata(self, *args: Any, **kwargs: Any) -> Any:
+        path = self._get_metadata_path(kwargs.get("rank"))
+        try:
+            with self.fs.create_stream(path, "rb") as f:
+                metadata = _MetadataUnpickler(f).load()
+        except pickle.UnpicklingError as exc:
+            raise ValueError(f"{path} is not a checkpoint's metadata ({exc}); it is not loaded: a pickled object in "
+                             f"a run directory could run code. Re-create the checkpoint with this trainer") from exc
+        if getattr(metadata, "storage_meta", None) is None:
+            metadata.storage_meta = StorageMeta()
+        metadata.storage_meta.load_id = self.load_id
+        return metadata
+
+
+class SafeLoadPlanner(DefaultLoadPlanner):
+    """Non-tensor entries (optimizer hyper-parameters) load with ``weights_only=True``."""
+
+    def load_bytes(self, read_item: Any, value: Any) -> None:
+        loaded = torch.load(value, weights_only=True)
+        if self.flatten_state_dict:
+            set_element(self.original_state_dict, self.mappings[read_item.dest_index.fqn], loaded)
+        else:
+            self.state_dict[read_item.dest_index.fqn] = loaded
+
+
+def safe_load(state: dict[str, Any], path: Path, no_dist: bool = False) -> None:
+    """``dcp.load`` of the checkpoint at ``path`` into ``state`` with no pickle executed."""
+    SafeReader(str(path)).read_metadata()  # refused here, with its own error, not wrapped in DCP's collective one
+    dcp.load(state, storage_reader=SafeReader(str(path)), planner=SafeLoadPlanner(), no_dist=no_dist)
 
 
 def _fsync_tree(path: Path) -> None:
@@ -201,7 +259,7 @@ class CheckpointManager:
         trainer_state = CheckpointManager.check_world_size(path, world_size())
         trainable_only = trainer_state["trainable_only"]
         state = model_optimizer_state(model, optimizer, trainable_only)
-        dcp.load(state, checkpoint_id=str(path / "dcp"))
+        safe_load(state, path / "dcp")
         set_model_state_dict(model, state["model"], options=StateDictOptions(strict=not trainable_only,
                                                                              ignore_frozen_params=trainable_only))
         if optimizer is not None:

@@ -10,13 +10,12 @@ from typing import Any
 
 import torch
 
-import torch.distributed.checkpoint as dcp
 from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict, set_model_state_dict
 
 from prismatic.conf.vla import VLAConfig
 from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
 from prismatic.models.materialize import build_vla
-from prismatic.training.checkpointing import CheckpointManager
+from prismatic.training.checkpointing import CheckpointManager, safe_load
 from prismatic.training.model_init import (
     head_fields,
     parse_dtype,
@@ -80,7 +79,7 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
         reset_nonpersistent_buffers(model, torch.device("cpu"))
     options = StateDictOptions(ignore_frozen_params=state["trainable_only"])
     weights = {"model": get_model_state_dict(model, options=options)}
-    dcp.load(weights, checkpoint_id=str(checkpoint / "dcp"), no_dist=True)  # this process alone, even inside a group
+    safe_load(weights, checkpoint / "dcp", no_dist=True)  # this process alone, even inside a group
     set_model_state_dict(model, weights["model"], options=StateDictOptions(strict=not state["trainable_only"],
                                                                            ignore_frozen_params=state["trainable_only"]))
     del weights

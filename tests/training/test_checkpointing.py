@@ -97,3 +97,26 @@ def test_a_pickled_object_in_a_run_directory_is_refused(tmp_path) -> None:
     torch.save({"torch": torch.get_rng_state(), "evil": Payload()}, tmp_path / "rank-00000.pt")
     with pytest.raises(ValueError, match="holds more than tensors and plain containers"):
         load_tensors(tmp_path / "rank-00000.pt")
+
+
+class Marker:
+    """Unpickling this would create a file: the proof that code ran."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_crafted_dcp_metadata_file_is_refused_before_it_runs_code(tmp_path) -> None:
+    import pickle
+
+    manager = CheckpointManager(tmp_path, keep_last=2)
+    step = save(manager, 10)
+    marker = tmp_path / "ran"
+    (step / "dcp" / ".metadata").write_bytes(pickle.dumps(Marker(str(marker))))
+    model, optimizer = model_and_optimizer(0.0)
+    with pytest.raises(ValueError, match="is not a checkpoint's metadata"):
+        CheckpointManager.load(step, model, optimizer)
+    assert not marker.exists()
