@@ -1,7 +1,10 @@
 """Export a training run to a directory in the released HF layout (LoRA merged, with dataset statistics).
 
     python scripts/export_hf.py RUN_DIR OUT_DIR [--checkpoint RUN_DIR/checkpoints/step-0001000] [--dtype bf16]
-        [--overwrite]
+        [--overwrite] [--push_to_hub REPO_ID [--private]]
+
+``--push_to_hub`` writes a model card (``README.md``: the run, its data mix and ``unnorm_key``s) into OUT_DIR and
+uploads the folder to the hub repository REPO_ID (created when missing; log in first with ``huggingface-cli login``).
 
 Reads the sharded (DCP) checkpoint into one model allocated in ``--dtype`` (bf16 by default, as the release ships).
 """
@@ -11,18 +14,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from prismatic.models.hub import push_to_hub
 from prismatic.training.runs import export_run
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--checkpoint", type=Path, default=None, help="a checkpoint directory (default: the latest)")
     parser.add_argument("--dtype", default="bf16", choices=["bf16", "fp32", "fp16"])
     parser.add_argument("--overwrite", action="store_true")
-    args = parser.parse_args()
-    print(export_run(args.run_dir, args.out_dir, args.checkpoint, overwrite=args.overwrite, dtype=args.dtype))
+    parser.add_argument("--push_to_hub", metavar="REPO_ID", default=None, help="upload the export to this hub repo")
+    parser.add_argument("--private", action="store_true", help="with --push_to_hub: create the repo private")
+    args = parser.parse_args(argv)
+    out = export_run(args.run_dir, args.out_dir, args.checkpoint, overwrite=args.overwrite, dtype=args.dtype)
+    print(out)
+    if args.push_to_hub:
+        print(push_to_hub(out, args.push_to_hub, run_dir=args.run_dir, private=args.private))
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from prismatic.models.hub import resolve_checkpoint
 from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
 from prismatic.models.processing_prismatic import PrismaticProcessor
 from prismatic.util.progress import transformers_bars_on_a_terminal_only
@@ -52,8 +53,10 @@ def save_checkpoint(
 
 
 def check_checkpoint_dir(path: str | os.PathLike) -> Path:
-    """Raise a clear error when ``path`` is not a checkpoint directory in the released layout."""
-    path = Path(path)
+    """The local checkpoint directory for ``path`` -- a directory or a hub id such as ``openvla/openvla-7b``
+    (:func:`prismatic.models.hub.resolve_checkpoint`: the local cache first) -- or a clear error when it is not
+    one in the released layout."""
+    path = resolve_checkpoint(path)
     if not path.is_dir():
         raise FileNotFoundError(f"checkpoint directory {str(path)!r} does not exist")
     missing = [f for f in REQUIRED_FILES if not (path / f).is_file()]
@@ -75,7 +78,7 @@ def load_checkpoint(
     load_in_4bit: bool = False,
     **kwargs: Any,
 ) -> tuple[OpenVLAForActionPrediction, PrismaticProcessor]:
-    """Model and processor from a released-layout directory. ``dataset_statistics.json``, when present, takes
+    """Model and processor from a released-layout directory or hub id. ``dataset_statistics.json``, when present, takes
     precedence over the ``norm_stats`` in ``config.json`` (the release keeps both; fine-tuning updates the file).
 
     ``load_in_8bit`` / ``load_in_4bit`` quantize the linear layers with bitsandbytes while loading (LLM.int8 / NF4;
@@ -122,8 +125,8 @@ def quantization_kwargs(
     """``from_pretrained`` arguments for bitsandbytes 8-bit or 4-bit (NF4) loading onto ``device``.
 
     The compute dtype is ``dtype`` (fp32 when None). On the CPU, linear layers with an odd ``in_features`` stay
-    unquantized in 4-bit: bitsandbytes' CPU kernels don't take them, and its fallback ``torch.compile``\ s a kernel
-    per shape (minutes). Every other linear layer but the LM head is quantized, as with the default settings.
+    unquantized in 4-bit: bitsandbytes' CPU kernels don't take them, and its fallback compiles a kernel per shape
+    with ``torch.compile`` (minutes). Every other linear layer but the LM head is quantized, as with the default settings.
     """
     from transformers import BitsAndBytesConfig
 

@@ -6,7 +6,8 @@
     python vla_scripts/deploy.py --openvla_path DIR [--host 127.0.0.1] [--port 8000] [--api_key K]
                                  [--load_in_8bit | --load_in_4bit] [--center_crop]
 
-``DIR`` is a checkpoint in the released layout (SPEC §4). The server binds loopback unless ``--host`` says
+``DIR`` is a checkpoint in the released layout (SPEC §4), or a hub id (``openvla/openvla-7b``: the local cache
+first, ``HF_HUB_OFFLINE=1`` honoured). The server binds loopback unless ``--host`` says
 otherwise; on any other address, set an API key (``--api_key`` or the ``OPENVLA_API_KEY`` environment variable, which
 keeps it out of the process list). ``--center_crop`` is for models trained with image augmentation. Boolean flags may
 be given bare (``--load_in_8bit``) or with a value (``--load_in_8bit true``).
@@ -34,7 +35,7 @@ logger = logging.getLogger("deploy")
 @dataclass
 class DeployConfig:
     # fmt: off
-    openvla_path: str                                   # Checkpoint directory in the released layout (SPEC §4)
+    openvla_path: str                                   # Checkpoint directory (released layout) or hub id
     host: str = "127.0.0.1"                             # Address to bind (loopback by default)
     port: int = 8000                                    # Port to bind
     api_key: Optional[str] = None                       # Require this key (X-API-Key or Bearer); else $OPENVLA_API_KEY
@@ -77,6 +78,7 @@ def resolve_dtype(name: str, device: str) -> Any:
 def load_policy(cfg: DeployConfig) -> Any:
     """Load the checkpoint (optionally quantized) and wrap it in a thread-safe :class:`Policy`."""
     from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.models.hub import display_name
     from prismatic.serving.policy import Policy
 
     if cfg.load_in_8bit and cfg.load_in_4bit:
@@ -91,7 +93,7 @@ def load_policy(cfg: DeployConfig) -> Any:
         cfg.openvla_path, dtype=dtype, device=device, load_in_8bit=cfg.load_in_8bit, load_in_4bit=cfg.load_in_4bit
     )
     policy = Policy(model, processor, center_crop=cfg.center_crop, max_batch_size=cfg.max_batch_size,
-                    name=os.path.abspath(cfg.openvla_path))
+                    name=display_name(cfg.openvla_path))
     if cfg.warmup:
         logger.info("warm-up prediction took %.2f s", policy.warmup())
     return policy

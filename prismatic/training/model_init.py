@@ -157,7 +157,7 @@ def build_sharded_model(vla: VLAConfig, pretrained_checkpoint: Path | None, toke
         full_state = real.state_dict()
     skeleton = with_stage(build_vla(config, device="meta"), vla, frozen_dtype)
     if pretrained_checkpoint is not None:
-        stats_file = Path(pretrained_checkpoint) / STATISTICS_FILE
+        stats_file = check_checkpoint_dir(pretrained_checkpoint) / STATISTICS_FILE  # a hub id resolves too
         base = skeleton.get_base_model() if hasattr(skeleton, "get_base_model") else skeleton
         if stats_file.is_file():
             import json
