@@ -1,0 +1,14 @@
+# LoRA fine-tuning (r=32) of the released OpenVLA 7B on LIBERO-spatial, one GPU, batch 16, lr 5e-4, image
+# augmentation, 50k steps (the paper's appendix).
+#   python vla_scripts/train.py --config_path configs/finetune/lora-libero-spatial.yaml
+# Hyperparameters: the registered experiment openvla-7b+lora-libero-spatial (prismatic/conf/vla.py); this file sets
+# only run-level fields (checked by tests/configs/test_configs.py). Override anything after it, e.g.
+#   ... --config_path THIS.yaml --vla.quantize_4bit true      (QLoRA on one CUDA GPU)
+vla:
+  type: openvla-7b+lora-libero-spatial
+
+pretrained_checkpoint: /ckpts/openvla-7b      # a local copy of openvla/openvla-7b (the released HF layout)
+data_root_dir: /data/libero                   # holds libero_spatial_no_noops/
+run_root_dir: runs
+run_id: openvla-7b-lora-libero-spatial
+wandb_project: openvla
