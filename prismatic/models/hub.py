@@ -106,23 +106,23 @@ def model_card(folder: str | os.PathLike, run_dir: str | os.PathLike | None = No
         "",
         f"# {name}",
         "",
-        "An OpenVLA vision-language-action model in the released `openvla/openvla-7b` layout, exported by "
-        "`scripts/export_hf.py`.",
+        ("An OpenVLA vision-language-action model in the released `openvla/openvla-7b` layout, exported by "
+         "`scripts/export_hf.py`."),
         "",
         "## Training run",
         "",
         f"- run: `{run.get('run_id') or (Path(run_dir).name if run_dir is not None else 'unknown')}`",
         f"- experiment (`vla_id`): `{vla.get('vla_id', 'unknown')}`",
         f"- data mix: `{vla.get('data_mix', 'unknown')}`",
-        f"- stage: `{vla.get('stage', 'unknown')}`; action head: `{vla.get('action_head', 'unknown')}`, "
-        f"chunk {vla.get('action_chunk', 'unknown')}",
+        (f"- stage: `{vla.get('stage', 'unknown')}`; action head: `{vla.get('action_head', 'unknown')}`, "
+         f"chunk {vla.get('action_chunk', 'unknown')}"),
         f"- started from: `{run.get('pretrained_checkpoint') or vla.get('base_vlm', 'unknown')}`",
         f"- seed: {run.get('seed', 'unknown')}",
         "",
         "## `unnorm_key`",
         "",
-        "Pass one of these to `predict_action(..., unnorm_key=...)` to un-normalize actions with that dataset's "
-        "statistics:",
+        ("Pass one of these to `predict_action(..., unnorm_key=...)` to un-normalize actions with that dataset's "
+         "statistics:"),
         "",
         *([f"- `{k}`" for k in unnorm_keys] or ["- (no dataset_statistics.json in the export)"]),
         "",

@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-
 from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict, set_model_state_dict
 
 from prismatic.conf.vla import VLAConfig
@@ -23,6 +22,7 @@ from prismatic.training.model_init import (
     starting_config,
     with_stage,
 )
+from prismatic.util.jsonable import to_jsonable
 
 _log = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ RESUMABLE_CHANGES = {"max_steps", "epochs", "target_action_accuracy", "accuracy_
 
 
 def save_run_config(run_dir: Path, cfg: Any) -> None:
-    (run_dir / RUN_CONFIG).write_text(json.dumps(_jsonable(dataclasses.asdict(cfg)), indent=2) + "\n")
+    (run_dir / RUN_CONFIG).write_text(json.dumps(to_jsonable(dataclasses.asdict(cfg)), indent=2) + "\n")
 
 
 def check_resume_compatible(run_dir: Path, cfg: Any) -> None:
@@ -41,7 +41,7 @@ def check_resume_compatible(run_dir: Path, cfg: Any) -> None:
     if not saved_file.is_file():
         raise FileNotFoundError(f"cannot resume: {saved_file} is missing (was {run_dir} made by vla_scripts/train.py?)")
     saved = json.loads(saved_file.read_text())
-    now = _jsonable(dataclasses.asdict(cfg))
+    now = to_jsonable(dataclasses.asdict(cfg))
     diffs = {k: (saved["vla"].get(k), v) for k, v in now["vla"].items()
              if k not in RESUMABLE_CHANGES and saved["vla"].get(k) != v}
     for key in ("data_root_dir", "pretrained_checkpoint", "seed", "dataset_modules"):
@@ -91,13 +91,3 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     model.norm_stats = {**model.norm_stats, **stats}
     model.config.norm_stats = model.norm_stats
     return save_checkpoint(model.eval(), processor, out_dir, overwrite=overwrite)
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value

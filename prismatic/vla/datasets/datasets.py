@@ -18,7 +18,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -26,8 +27,9 @@ from PIL import Image
 from torch.nn.utils.rnn import pad_sequence
 from torch.utils.data import IterableDataset
 
-from prismatic.vla.prompting import vla_prompt
+from prismatic.util.jsonable import to_jsonable
 from prismatic.vla.action_tokenizer import ActionTokenizer
+from prismatic.vla.prompting import vla_prompt
 
 _log = logging.getLogger(__name__)
 
@@ -157,7 +159,7 @@ class PaddedCollatorForActionPrediction:
             labels.append(lab)
         lengths = torch.tensor([x.shape[0] for x in input_ids])
         if self.padding_side == "left":
-            flip = lambda seqs: [s.flip(0) for s in seqs]  # noqa: E731
+            flip = lambda seqs: [s.flip(0) for s in seqs]
             ids_b = pad_sequence(flip(input_ids), batch_first=True, padding_value=self.pad_token_id).flip(1)
             lab_b = pad_sequence(flip(labels), batch_first=True, padding_value=IGNORE_INDEX).flip(1)
             positions = torch.arange(ids_b.shape[1]).flip(0)
@@ -210,18 +212,18 @@ class RLDSDataset(IterableDataset):
         self,
         data_root_dir: str | os.PathLike,
         data_mix: str | Sequence[tuple[str, float]],
-        batch_transform: Optional[Callable[[Mapping[str, Any]], Any]],
+        batch_transform: Callable[[Mapping[str, Any]], Any] | None,
         resize_resolution: int | tuple[int, int] = (224, 224),
         shuffle_buffer_size: int = 100_000,
         train: bool = True,
         image_aug: bool = False,
         seed: int = 7,
-        rank: Optional[int] = None,
-        world_size: Optional[int] = None,
+        rank: int | None = None,
+        world_size: int | None = None,
         window_size: int = 1,
         future_action_window_size: int = 0,
-        dataset_statistics: Optional[Mapping[str, Any] | str | os.PathLike] = None,
-        statistics_cache_dir: Optional[str | os.PathLike] = None,
+        dataset_statistics: Mapping[str, Any] | str | os.PathLike | None = None,
+        statistics_cache_dir: str | os.PathLike | None = None,
         dataset_modules: Sequence[str] = (),
         camera_views: Sequence[str] = ("primary",),
         **pipeline_kwargs: Any,
@@ -252,7 +254,8 @@ class RLDSDataset(IterableDataset):
             "window_size": int(window_size),
             "future_action_window_size": int(future_action_window_size),
             "camera_views": list(camera_views),
-            "pipeline": {k: _jsonable(v) for k, v in sorted(pipeline_kwargs.items()) if k not in SPEED_ONLY_KWARGS},
+            "pipeline": {k: to_jsonable(v, default=str) for k, v in sorted(pipeline_kwargs.items())
+                         if k not in SPEED_ONLY_KWARGS},
         }
         self._build_kwargs = dict(
             mixture=data_mix,
@@ -333,14 +336,3 @@ def _normalize(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {str(k): _normalize(v) for k, v in value.items()}
     return value
-
-
-def _jsonable(value: Any) -> Any:
-    """A JSON-friendly rendering of a pipeline argument, for :meth:`RLDSDataset.state_dict`."""
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    return str(getattr(value, "value", value))

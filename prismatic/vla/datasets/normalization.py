@@ -17,19 +17,19 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any
 
-import numpy as np
-
+from prismatic.util.jsonable import to_jsonable
 from prismatic.vla.normalization import NormalizationType, normalize, resolve_unnorm_key
 from prismatic.vla.normalization import unnormalize_actions as unnormalize
 
 STATISTICS_FILENAME = "dataset_statistics.json"
 
 __all__ = [
-    "NormalizationType",
     "STATISTICS_FILENAME",
+    "NormalizationType",
     "default_action_mask",
     "load_dataset_statistics",
     "normalize",
@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 
-def default_action_mask(action_dim: int, action_encoding: Optional[int] = None) -> list[bool]:
+def default_action_mask(action_dim: int, action_encoding: int | None = None) -> list[bool]:
     """The normalization mask used when a dataset config has no ``action_normalization_mask``.
 
     Every dimension is normalized except the last one, which all registered encodings use for the gripper
@@ -61,21 +61,9 @@ def default_action_mask(action_dim: int, action_encoding: Optional[int] = None) 
 # --------------------------------------------------------------------------------------------------------------
 
 
-def select_statistics(norm_stats: Mapping[str, Any], unnorm_key: Optional[str] = None) -> dict[str, Any]:
+def select_statistics(norm_stats: Mapping[str, Any], unnorm_key: str | None = None) -> dict[str, Any]:
     """One dataset's statistics; ``unnorm_key=None`` is allowed only when there is exactly one (SPEC §3)."""
     return dict(norm_stats[resolve_unnorm_key(norm_stats, unnorm_key)])
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
@@ -85,7 +73,7 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(_jsonable(obj), f, indent=2)
+            json.dump(to_jsonable(obj), f, indent=2)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -125,7 +113,7 @@ def save_dataset_statistics(
         for key in ("action", "proprio"):
             if key in stats:
                 fields = ("mean", "std", "max", "min", "q01", "q99") + (("mask",) if key == "action" else ())
-                entry[key] = {f: _jsonable(stats[key][f]) for f in fields if f in stats[key]}
+                entry[key] = {f: to_jsonable(stats[key][f]) for f in fields if f in stats[key]}
         entry["num_transitions"] = int(stats["num_transitions"])
         entry["num_trajectories"] = int(stats["num_trajectories"])
         merged[name] = entry
