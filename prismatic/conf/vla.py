@@ -118,7 +118,8 @@ register_vla("tiny+lora-tiny-bridge", parent="tiny+mx-tiny-bridge", stage="lora"
 
 # The quick start's Meta-World experiment (vla_scripts/quickstart.py): the tiny fused model on 4-D actions,
 # sized to train to good closed-loop success on 2 CPU cores in about 22 minutes. Unlike the paper's 7B run it
-# decays the learning rate: at a constant 1e-3 the mean success was 67-75 %, with the decay 95 % (docs/results.md).
+# decays the learning rate: at a constant 1e-3 the mean success was 75 % (seed 0) and 67 % (seed 1), with the decay
+# 72 % (seed 0) and 95 % (seed 1); the decay was chosen on those same held-out goals (docs/results.md).
 register_vla("tiny+mx-metaworld", parent="tiny+mx-tiny-bridge", data_mix="metaworld_mt", global_batch_size=32,
              per_device_batch_size=32, learning_rate=1e-3, lr_schedule="linear-warmup+cosine-decay", warmup_steps=100,
              shuffle_buffer_size=20_000, max_steps=2500)
