@@ -368,6 +368,9 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
     ) -> torch.LongTensor:
         """Exactly ``n_tokens`` greedy tokens per row: one prefill, then a KV-cached argmax loop.
 
+        Expects *aligned* inputs, as :meth:`predict_action` passes them: each row's real tokens ending in the "▁"
+        token (SPEC §1), left-padded (:meth:`_left_align`). Raw processor output lacks the "▁" and gives different
+        tokens; call :meth:`predict_action` (``static_cache=True`` included) unless the inputs are aligned already.
         This is ``generate(do_sample=False, max_new_tokens=n)`` without its per-step machinery (logits processors,
         stopping criteria, input re-preparation); the ids are the same. ``static_cache`` preallocates the KV cache
         for the whole sequence (fixed shapes, the precondition for compiling the decoder step).
@@ -413,13 +416,16 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         attention_mask: torch.Tensor | None = None,
         unnorm_key: str | None = None,
         use_generate: bool = False,
+        static_cache: bool = False,
         **generate_kwargs: Any,
     ) -> np.ndarray:
         """Greedy action prediction, un-normalized with the statistics of ``unnorm_key`` (SPEC §4).
 
         One prompt gives an array of shape ``(action_dim,)`` as in the release; a batch of ``B`` prompts (any
         padding) gives ``(B, action_dim)``, each row equal to its single call. ``generate_kwargs`` other than
-        ``do_sample=False`` (or ``use_generate=True``) route through HF ``generate``.
+        ``do_sample=False`` (or ``use_generate=True``) route through HF ``generate``. ``static_cache=True`` decodes
+        greedily with a preallocated KV cache (:meth:`greedy_action_tokens`; the same ids); parallel heads decode in
+        one forward pass and ignore it.
         """
         if input_ids is None or pixel_values is None:
             raise ValueError("predict_action needs input_ids and pixel_values (use the model's PrismaticProcessor)")
@@ -436,9 +442,13 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         else:
             sampling = {k: v for k, v in generate_kwargs.items() if not (k == "do_sample" and v is False)}
             if use_generate or sampling:
+                if static_cache:
+                    raise ValueError("static_cache=True is the greedy decoder's; drop use_generate and sampling "
+                                     "options, or static_cache")
                 tokens = self.generate_action_tokens(ids, mask, pixel_values, chunk * action_dim, **generate_kwargs)
             else:
-                tokens = self.greedy_action_tokens(ids, mask, pixel_values, chunk * action_dim)
+                tokens = self.greedy_action_tokens(ids, mask, pixel_values, chunk * action_dim,
+                                                   static_cache=static_cache)
             actions = self.decode_actions(tokens.cpu().numpy().reshape(-1, chunk, action_dim), key)
         if chunk == 1:
             actions = actions[:, 0]  # the release's (B, D)

@@ -109,6 +109,27 @@ def test_batched_rows_equal_single_calls_and_generate(tiny_vla, rng) -> None:
     np.testing.assert_array_equal(model.predict_action(**batch, unnorm_key="tiny_ds", use_generate=True), batched)
 
 
+def test_predict_action_static_cache_gives_the_same_ids(tiny_vla, rng, monkeypatch) -> None:
+    model, processor = tiny_vla
+    batch = processor([vla_prompt(i) for i in INSTRUCTIONS], [random_image(rng) for _ in INSTRUCTIONS])
+    seen: list[tuple[bool, torch.Tensor]] = []
+    greedy = type(model).greedy_action_tokens
+
+    def spy(self, *args, static_cache=False, **kwargs):
+        out = greedy(self, *args, static_cache=static_cache, **kwargs)
+        seen.append((static_cache, out))
+        return out
+
+    monkeypatch.setattr(type(model), "greedy_action_tokens", spy)
+    default = model.predict_action(**batch, unnorm_key="tiny_ds")
+    static = model.predict_action(**batch, unnorm_key="tiny_ds", static_cache=True)
+    assert [s for s, _ in seen] == [False, True]  # after the alignment: predict_action routes both the same way
+    torch.testing.assert_close(seen[1][1], seen[0][1], rtol=0, atol=0)
+    np.testing.assert_array_equal(static, default)
+    with pytest.raises(ValueError, match="static_cache"):
+        model.predict_action(**batch, unnorm_key="tiny_ds", static_cache=True, use_generate=True)
+
+
 def test_left_align_appends_space_and_extends_the_mask(tiny_vla) -> None:
     model, _ = tiny_vla
     space = model.config.space_token_id
