@@ -22,7 +22,16 @@ def build_optimizer(model: nn.Module, lr: float, weight_decay: float) -> torch.o
 
 def build_scheduler(optimizer: torch.optim.Optimizer, schedule: str, warmup_steps: int, total_steps: int
                     ) -> torch.optim.lr_scheduler.LambdaLR:
-    """``constant`` (OpenVLA: fixed learning rate, no warm-up) or linear warm-up then cosine decay to 0."""
+    """``constant`` (OpenVLA: fixed learning rate, no warm-up) or linear warm-up then cosine decay to 0.
+
+    Not transformers' ``get_constant_schedule_with_warmup`` / ``get_cosine_schedule_with_warmup``, whose factors
+    differ (pinned by ``tests/training/test_optim.py``), and resumed runs and the quick start's results depend on
+    these: (1) their warm-up is ``step / warmup_steps``, so the first step trains at learning rate 0 and every warm-up
+    step lags ours (``(step + 1) / warmup_steps``) by one; (2) their cosine is not clamped at ``total_steps``: past it
+    the factor rises again (back to 1 at twice the decay length), where ours stays at 0 -- and a run may pass its
+    estimated ``total_steps`` (epoch-based stopping, or a resume with a larger ``max_steps``). Without warm-up and
+    up to ``total_steps`` the factors are the same.
+    """
     if schedule not in SCHEDULES:
         raise ValueError(f"unknown lr schedule {schedule!r}; choose one of {SCHEDULES}")
 
