@@ -136,7 +136,7 @@ def test_launch_examples_are_valid_shell_and_name_existing_files(script: str) ->
 def _train_two_steps(config: Path, tmp_path: Path, *overrides: str) -> Path:
     cmd = [sys.executable, str(ROOT / "vla_scripts/train.py"), "--config_path", str(config),
            "--run_root_dir", str(tmp_path / "runs"), "--vla.max_steps", "2", "--data_threads", "1", *overrides]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300, cwd=tmp_path,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert proc.returncode == 0, proc.stderr[-4000:]
     run_id = _raw(config)["run_id"]
@@ -162,3 +162,23 @@ def test_metaworld_file_trains_two_steps(tmp_path: Path) -> None:
     run_dir = _train_two_steps(CONFIGS / "tiny/metaworld.yaml", tmp_path, "--data_root_dir", str(tmp_path / "data"),
                                "--export_dtype", "fp32")
     assert "metaworld_mt" in (run_dir / "dataset_statistics.json").read_text()
+
+
+@pytest.mark.slow
+def test_tiny_mix_file_trains_on_two_torchrun_ranks(tmp_path: Path) -> None:
+    """The two-rank recipe through torchrun, as its header prints it (gloo, gradient accumulation 2)."""
+    import socket
+
+    from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
+
+    write_tiny_datasets(tmp_path / "data", episodes=2, steps=6, size=64, seed=0)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port", str(port),
+           str(ROOT / "vla_scripts/train.py"), "--config_path", str(CONFIGS / "tiny/tiny-mix.yaml"),
+           "--data_root_dir", str(tmp_path / "data"), "--run_root_dir", str(tmp_path / "runs"), "--vla.max_steps", "2"]
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=600, cwd=tmp_path,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert len((tmp_path / "runs/tiny-mix/metrics.jsonl").read_text().splitlines()) == 2
