@@ -8,6 +8,8 @@
         --data_root_dir /data/libero
     # a tiny model on the CPU, on the dataset written by scripts/make_tiny_rlds.py
     python vla_scripts/train.py --vla.type tiny+mx-tiny-bridge --data_root_dir /tmp/tiny_rlds --run_id tiny
+    # or a recipe file from configs/ (a registered experiment plus run-level fields); flags after it override it
+    python vla_scripts/train.py --config_path configs/tiny/tiny-bridge.yaml --vla.max_steps 20
 
 The run itself reads top to bottom in prismatic/training/train.py.
 """
