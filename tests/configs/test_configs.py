@@ -153,6 +153,7 @@ def test_tiny_file_trains_two_steps(tmp_path: Path) -> None:
     _train_two_steps(CONFIGS / "tiny/tiny-bridge.yaml", tmp_path, "--data_root_dir", str(tmp_path / "data"))
 
 
+@pytest.mark.slow
 def test_metaworld_file_trains_two_steps(tmp_path: Path) -> None:
     from prismatic.eval.metaworld.dataset import write_dataset
     from prismatic.eval.metaworld.experts import expert_episodes
