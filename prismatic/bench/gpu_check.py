@@ -359,7 +359,10 @@ def machine(device: torch.device) -> str:
 def table(rows: list[Row], s: Settings) -> str:
     device = torch.device(s.device)
     kind = "max_memory_allocated" if device.type == "cuda" else "process peak RSS, not comparable"
-    gb = lambda v: f"{v / memory.GB:,.2f}" if v is not None else "-"
+
+    def gb(v: float | None) -> str:
+        return f"{v / memory.GB:,.2f}" if v is not None else "-"
+
     lines = [f"GPU check: {machine(device)}; model `{s.model_id}` with random weights", "",
              f"| part | what ran | speed | peak memory GB ({kind}) | predicted GB (bench_memory) | note |",
              "|---|---|---|---|---|---|"]

@@ -215,7 +215,7 @@ def bench_precision(path: Path, precision: str, device: torch.device, settings: 
     if reference_tokens is not None:
         result.agreement = (tokens == reference_tokens).float().mean().item()
     result.peak_bytes = peak_memory(device)
-    del model
+    model = None  # frees it (the closures above hold the same cell)
     free_memory(device)
     return result, tokens
 

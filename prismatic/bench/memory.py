@@ -327,7 +327,7 @@ class Row:
 def full_rows(a: Analysis, pre: Analysis, world: int, batch: int, seq: int, accumulation: int) -> list[Row]:
     """Phases of full fine-tuning (``a``: from the bf16 release) / pretraining (``pre``: fp32 build), FSDP
     full-shard on ``world`` ranks: this design (host rank 0, host other ranks, device) and the release's."""
-    W, N, T, F = world, a.base, a.trainable, a.frozen
+    W, N, T = world, a.base, a.trainable
     step = device_step(a, W, batch, seq, accumulation)
     act = activations(a, batch, seq)
     rel_act = activations(a, batch, seq, towers_checkpointed=False)["peak"]
@@ -622,8 +622,12 @@ def check_tiny(work_dir: Path, models: Sequence[str] = (TINY_MODEL, "tiny-wide")
     from prismatic.conf.vla import VLAConfig
 
     work_dir = Path(work_dir)
-    mb = lambda v: f"{v / 1e6:,.2f}" if v is not None else "n/a"
-    ratio = lambda m, p: f"{m / p:.2f}" if m is not None and p else "-"
+    def mb(v: float | None) -> str:
+        return f"{v / 1e6:,.2f}" if v is not None else "n/a"
+
+    def ratio(m: float | None, p: float | None) -> str:
+        return f"{m / p:.2f}" if m is not None and p else "-"
+
     start_rows = ["| model | rank 0's start-up (starting_weights or load_checkpoint, with_stage, state_dict, every "
                   "byte read) | predicted anonymous MB | measured (RssAnon delta) | measured / predicted | predicted "
                   "file-backed MB (mmapped checkpoint) | measured (RssFile delta) | predicted peak MB (+ t_max) | "

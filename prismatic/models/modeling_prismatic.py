@@ -58,7 +58,10 @@ def splice_patches(text: torch.Tensor, patches: torch.Tensor, insert_after: torc
     text_idx = torch.where(j <= k, j, j - n_patches).clamp(0, length - 1)
     patch_idx = (j - k - 1).clamp(0, n_patches - 1)
     extra = text.shape[2:]
-    gather = lambda src, idx: torch.gather(src, 1, idx.view(batch, -1, *([1] * len(extra))).expand(-1, -1, *extra))
+
+    def gather(src: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        return torch.gather(src, 1, idx.view(batch, -1, *([1] * len(extra))).expand(-1, -1, *extra))
+
     picked_text, picked_patches = gather(text, text_idx), gather(patches, patch_idx)
     return torch.where(is_patch.view(batch, -1, *([1] * len(extra))), picked_patches, picked_text)
 

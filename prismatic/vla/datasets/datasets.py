@@ -159,7 +159,9 @@ class PaddedCollatorForActionPrediction:
             labels.append(lab)
         lengths = torch.tensor([x.shape[0] for x in input_ids])
         if self.padding_side == "left":
-            flip = lambda seqs: [s.flip(0) for s in seqs]
+            def flip(seqs: list[torch.Tensor]) -> list[torch.Tensor]:
+                return [s.flip(0) for s in seqs]
+
             ids_b = pad_sequence(flip(input_ids), batch_first=True, padding_value=self.pad_token_id).flip(1)
             lab_b = pad_sequence(flip(labels), batch_first=True, padding_value=IGNORE_INDEX).flip(1)
             positions = torch.arange(ids_b.shape[1]).flip(0)
