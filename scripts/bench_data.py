@@ -3,13 +3,18 @@
 
     python scripts/bench_data.py [--data-dir DIR] [--mix bridge_orig] [--batches 300] [--every 25]
                                  [--batch-size 16] [--image-aug] [--shuffle-buffer 2000] [--threads 4]
+                                 [--format rlds|lerobot] [--dataset-modules M ...]
 
 Without ``--data-dir`` the tiny ``bridge_orig`` / ``fractal20220817_data`` datasets of ``make_tiny_rlds.py``
 (real image shapes) are written to a temporary folder first. The pipeline is the trainer's: ``RLDSDataset`` ->
 ``RLDSBatchTransform`` (the tiny tokenizer, the real image processor at 224 px) -> ``PaddedCollatorForActionPrediction``
 in a ``DataLoader`` with ``num_workers=0``. Every ``--every`` batches it prints frames per second (over the last
-interval and overall) and the process's resident memory (VmRSS), so growth over a long run shows.
-The measurement itself: :mod:`prismatic.bench.data`.
+interval and overall) and the process's resident memory (VmRSS, and its peak), so growth over a long run shows.
+
+``--format lerobot`` / ``--format rlds`` measure the same episodes (the tiny ``bridge_orig`` ones at real image
+shapes) as a LeRobot dataset with AV1 videos in shared files (lerobot's defaults) and as RLDS (those frames as
+PNG), written to ``--data-dir`` (or a temporary folder) on the first run; for LeRobot the table adds the share of
+the process's CPU time spent decoding video. The measurement itself: :mod:`prismatic.bench.data`.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import tempfile
 import time
 from typing import Optional
 
-from prismatic.bench.data import build_pipeline, measure
+from prismatic.bench.data import build_pipeline, measure, write_format_twins
 from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
 
 
@@ -41,6 +46,9 @@ def main(argv: Optional[list[str]] = None) -> None:
     )
     parser.add_argument("--tiny-episodes", type=int, default=16)
     parser.add_argument("--tiny-steps", type=int, default=20)
+    parser.add_argument("--format", choices=("rlds", "lerobot"), default=None,
+                        help="measure the same episodes as RLDS (bench_rlds) or LeRobot (bench_lerobot, AV1)")
+    parser.add_argument("--dataset-modules", nargs="*", default=[], help="modules that register datasets / mixtures")
     args = parser.parse_args(argv)
 
     import torch
@@ -48,7 +56,15 @@ def main(argv: Optional[list[str]] = None) -> None:
     torch.set_num_threads(args.torch_threads)
     tmp = None
     data_dir = args.data_dir
-    if data_dir is None:
+    if args.format is not None:
+        if data_dir is None:
+            tmp = tempfile.TemporaryDirectory(prefix="bench_data_")
+            data_dir = tmp.name
+        t0 = time.perf_counter()
+        write_format_twins(data_dir, episodes=args.tiny_episodes, steps=args.tiny_steps)
+        print(f"twins ready in {data_dir} ({time.perf_counter() - t0:.1f}s)")
+        args.mix = args.mix or f"bench_{args.format}"
+    elif data_dir is None:
         tmp = tempfile.TemporaryDirectory(prefix="bench_data_")
         data_dir = tmp.name
         t0 = time.perf_counter()
@@ -58,14 +74,15 @@ def main(argv: Optional[list[str]] = None) -> None:
 
     dataset, loader, build_s = build_pipeline(
         data_dir, mix, batch_size=args.batch_size, image_size=args.image_size, image_aug=args.image_aug,
-        shuffle_buffer=args.shuffle_buffer, threads=args.threads,
+        shuffle_buffer=args.shuffle_buffer, threads=args.threads, dataset_modules=args.dataset_modules,
     )
     print(f"built the pipeline in {build_s:.1f}s; sampling weights {dataset.sample_weights}")
     print(f"torch threads {torch.get_num_threads()}, tf.data threads per stage {args.threads}, batch {args.batch_size}")
-    print(f"{'batch':>7} {'frames':>8} {'frames/s (last)':>16} {'frames/s (all)':>15} {'RSS MiB':>9}")
+    print(f"{'batch':>7} {'frames':>8} {'frames/s (last)':>16} {'frames/s (all)':>15} {'RSS MiB':>9} "
+          f"{'peak MiB':>9} {'decode %':>9}")
     for row in measure(loader, args.batches, args.every):
         print(f"{row['batch']:>7} {row['frames']:>8} {row['fps_last']:>16.1f} {row['fps_all']:>15.1f} "
-              f"{row['rss_mib']:>9.1f}", flush=True)
+              f"{row['rss_mib']:>9.1f} {row['peak_rss_mib']:>9.1f} {100 * row['decode_share']:>9.1f}", flush=True)
     if tmp is not None:
         tmp.cleanup()
 

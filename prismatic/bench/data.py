@@ -5,28 +5,68 @@ processor, naive resize) -> ``PaddedCollatorForActionPrediction`` in a ``DataLoa
 :func:`measure` reads batches from it and reports, every ``every`` batches, frames per second (over the last interval
 and overall) and the process's resident memory (VmRSS), so growth over a long run shows. Nothing heavy is imported
 until a pipeline is built.
+
+:func:`write_format_twins` writes the same episodes as a LeRobot dataset (``bench_lerobot``: AV1 videos in shared
+files, lerobot's defaults) and as RLDS (``bench_rlds``: the LeRobot frames as decoded, PNG), so the two formats can be
+measured on identical data; for LeRobot, :func:`measure` also reports the share of the process's CPU time spent
+decoding video (and re-encoding the frames as PNG for the pipeline).
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Iterator, Union
+from typing import Any, Iterator, Optional, Sequence, Union
 
 
-def rss_mib() -> float:
-    """Resident set size of this process in MiB (``/proc/self/status``; psutil elsewhere)."""
+def rss_mib(field: str = "VmRSS") -> float:
+    """Resident set size of this process in MiB (``/proc/self/status``; psutil elsewhere); ``field="VmHWM"``: its
+    peak so far."""
     try:
         with open("/proc/self/status") as f:
             for line in f:
-                if line.startswith("VmRSS:"):
+                if line.startswith(f"{field}:"):
                     return int(line.split()[1]) / 1024.0
     except OSError:
         pass
     import psutil
 
-    return psutil.Process().memory_info().rss / (1 << 20)
+    info = psutil.Process().memory_info()
+    return getattr(info, "peak_wset", info.rss) / (1 << 20) if field == "VmHWM" else info.rss / (1 << 20)
+
+
+def write_format_twins(data_dir: str | Path, *, episodes: int = 16, steps: int = 20, size: Optional[int] = None,
+                       video_codec: str = "av1") -> dict[str, Path]:
+    """The tiny ``bridge_orig`` episodes as LeRobot ``bench_lerobot`` (``video_codec``, lerobot's defaults) and as
+    RLDS ``bench_rlds`` (its decoded frames as PNG: the same pixels), in ``data_dir``; registers both."""
+    from prismatic.vla.datasets.lerobot.convert import lerobot_to_rlds, rlds_to_lerobot
+    from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
+
+    data_dir = Path(data_dir)
+    lerobot = data_dir / "bench_lerobot"
+    if not (lerobot / "meta/info.json").is_file():
+        with tempfile.TemporaryDirectory(prefix="bench_twins_") as tmp:
+            write_tiny_datasets(tmp, episodes=episodes, steps=steps, size=size, which=("bridge_orig",))
+            rlds_to_lerobot(tmp, "bridge_orig", lerobot, fps=5, video_codec=video_codec, overwrite=True)
+    if not (data_dir / "bench_rlds").is_dir():
+        lerobot_to_rlds(lerobot, data_dir, "bench_rlds")
+    register_format_twins(data_dir)
+    return {"bench_rlds": data_dir / "bench_rlds", "bench_lerobot": lerobot}
+
+
+def register_format_twins(data_dir: str | Path) -> None:
+    """Register ``bench_rlds`` / ``bench_lerobot`` (identity transforms, the scene camera, 7-D actions)."""
+    from prismatic.vla.datasets.lerobot.config import identity_transform, register_lerobot_dataset
+    from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, register_dataset
+
+    register_dataset("bench_rlds", {"image_obs_keys": {"primary": "image_0"}, "state_obs_keys": ["state"],
+                                    "state_encoding": StateEncoding.NONE, "action_encoding": ActionEncoding.EEF_POS},
+                     identity_transform, overwrite=True)
+    register_lerobot_dataset("bench_lerobot", root=str(Path(data_dir) / "bench_lerobot"),
+                             cameras={"primary": "observation.images.image_0"}, state=["observation.state"],
+                             overwrite=True)
 
 
 def build_pipeline(
@@ -38,6 +78,7 @@ def build_pipeline(
     image_aug: bool = False,
     shuffle_buffer: int = 2000,
     threads: int = 4,
+    dataset_modules: Sequence[str] = (),
 ) -> tuple[Any, Any, float]:
     """The trainer's pipeline over ``data_dir``'s ``mix`` (``threads`` tf.data threads per stage); returns the
     ``RLDSDataset``, the ``DataLoader`` over it and the seconds that building the dataset took."""
@@ -63,6 +104,7 @@ def build_pipeline(
         traj_read_threads=threads,
         traj_transform_threads=threads,
         frame_transform_threads=threads,
+        dataset_modules=tuple(dataset_modules),
     )
     seconds = time.perf_counter() - t0
     collator = PaddedCollatorForActionPrediction(tokenizer.model_max_length, tokenizer.pad_token_id)
@@ -72,15 +114,22 @@ def build_pipeline(
 
 def measure(loader: Any, batches: int, every: int) -> Iterator[dict[str, float]]:
     """Read up to ``batches`` batches; every ``every`` batches (and at the last) yield ``{"batch", "frames",
-    "fps_last", "fps_all", "rss_mib"}`` (frames per second over the last interval and since the start)."""
+    "fps_last", "fps_all", "rss_mib", "peak_rss_mib", "decode_share"}`` (frames per second over the last interval
+    and since the start; the share of the process's CPU time since the start spent in LeRobot video decoding, 0
+    for RLDS data)."""
+    from prismatic.vla.datasets.lerobot import video
+
     start = last = time.perf_counter()
+    cpu0, decode0 = sum(os.times()[:2]), video.TOTALS.cpu_seconds
     frames = last_frames = 0
     for i, batch in enumerate(loader, start=1):
         frames += batch["input_ids"].shape[0]
         if i % every == 0 or i == batches:
             now = time.perf_counter()
+            cpu = sum(os.times()[:2]) - cpu0
             yield {"batch": i, "frames": frames, "fps_last": (frames - last_frames) / (now - last),
-                   "fps_all": frames / (now - start), "rss_mib": rss_mib()}
+                   "fps_all": frames / (now - start), "rss_mib": rss_mib(), "peak_rss_mib": rss_mib("VmHWM"),
+                   "decode_share": (video.TOTALS.cpu_seconds - decode0) / cpu if cpu > 0 else 0.0}
             last, last_frames = now, frames
         if i >= batches:
             break

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
@@ -38,7 +39,13 @@ class DecodeStats:
 
     decoded: int = 0  # frames the decoder produced (including those before the first wanted one)
     returned: int = 0
-    seconds: float = 0.0
+    seconds: float = 0.0  # wall time in decode_frames
+    cpu_seconds: float = 0.0  # CPU time of the calling thread in decode_frames (decoding + the on_frame callback)
+
+
+#: every decode_frames call of this process, summed (what scripts/bench_data.py reports as the decode share)
+TOTALS = DecodeStats()
+_TOTALS_LOCK = threading.Lock()
 
 
 def _codec_fix(path: str, codec: str) -> str:
@@ -117,13 +124,18 @@ def decode_frames(
     if backend not in BACKENDS:
         raise ValueError(f"unknown video_backend {backend!r}; use one of {list(BACKENDS)}")
     stats = stats if stats is not None else DecodeStats()
-    start = time.perf_counter()
-    if backend == "torchcodec":
-        out = _decode_torchcodec(path, want, on_frame, tolerance_s, stats)
-    else:
-        out = _decode_pyav(path, want, on_frame, tolerance_s, threads, stats)
-    stats.seconds += time.perf_counter() - start
-    return out
+    mine = DecodeStats()
+    start, cpu = time.perf_counter(), time.thread_time()
+    try:
+        if backend == "torchcodec":
+            return _decode_torchcodec(path, want, on_frame, tolerance_s, mine)
+        return _decode_pyav(path, want, on_frame, tolerance_s, threads, mine)
+    finally:
+        mine.seconds, mine.cpu_seconds = time.perf_counter() - start, time.thread_time() - cpu
+        with _TOTALS_LOCK:
+            for target in (stats, TOTALS):
+                for field in dataclasses.fields(DecodeStats):
+                    setattr(target, field.name, getattr(target, field.name) + getattr(mine, field.name))
 
 
 def _decode_pyav(path: str, want: np.ndarray, on_frame: Callable[[np.ndarray], Any], tol: float, threads: int,

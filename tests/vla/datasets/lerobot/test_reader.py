@@ -125,3 +125,18 @@ def test_splits_ranks_and_order(tmp_path: Path) -> None:
     assert episode_order(small, [0, 1, 2, 3], True, 5) == [0, 1, 2, 3]  # one data file: episode order
     with pytest.raises(ValueError, match="holds no episodes"):
         select_split(_source(write_v30(tmp_path / "tiny", make_episodes([3, 3]), codec=None)), False)
+
+
+def test_a_missing_frame_fails_the_stream_naming_the_video(tmp_path: Path, episodes) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = write_v30(tmp_path / "ds", episodes[:3], gop=GOP, per_video_file=3)
+    path = root / "meta/episodes/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    col = f"videos/{CAMERA}/from_timestamp"
+    shifted = pa.array([t + (0.05 if i == 1 else 0.0) for i, t in enumerate(table.column(col).to_pylist())])
+    pq.write_table(table.set_column(table.column_names.index(col), col, shifted), path)  # between two frames
+    source = _source(root)
+    with pytest.raises(Exception, match=r"file-000\.mp4: no video frame within the tolerance of t = 0\.550000 s"):
+        list(read_raw_trajectories(source, [0, 1, 2], shuffle=False, seed=0).as_numpy_iterator())
