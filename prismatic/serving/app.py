@@ -19,11 +19,15 @@ from typing import Any
 
 import json_numpy
 import numpy as np
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from starlette.concurrency import run_in_threadpool
-from starlette.exceptions import HTTPException as StarletteHTTPException
+try:
+    from fastapi import FastAPI, Request
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
+    from starlette.concurrency import run_in_threadpool
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+except ImportError as exc:  # the core install is the training library
+    raise ImportError(f"the policy server needs FastAPI and uvicorn ({exc.name} is missing): "
+                      f"pip install -e '.[serve]'") from exc
 
 from prismatic.serving.policy import Policy, PolicyBusyError, check_image
 

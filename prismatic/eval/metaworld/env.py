@@ -50,7 +50,11 @@ import subprocess
 import sys
 from typing import Any, Literal
 
-import gymnasium
+try:
+    import gymnasium
+except ImportError as exc:  # the core install is the training library
+    raise ImportError(f"the Meta-World evaluation needs the simulator ({exc.name} is missing): "
+                      f"pip install -e '.[sim]'") from exc
 import numpy as np
 
 Split = Literal["train", "eval"]
