@@ -15,7 +15,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from prismatic.bench import memory
+from prismatic.bench import memory, memory_check
 
 
 def main() -> None:
@@ -39,11 +39,11 @@ def main() -> None:
         print("### Check on the tiny configs: predicted vs measured\n")
         if args.work_dir is not None:
             args.work_dir.mkdir(parents=True, exist_ok=True)
-            table = memory.check_tiny(args.work_dir, lora_rank=args.lora_rank, train=not args.no_train,
+            table = memory_check.check_tiny(args.work_dir, lora_rank=args.lora_rank, train=not args.no_train,
                                       log=lambda *a, **k: None)
         else:
             with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp:
-                table = memory.check_tiny(Path(tmp), lora_rank=args.lora_rank, train=not args.no_train,
+                table = memory_check.check_tiny(Path(tmp), lora_rank=args.lora_rank, train=not args.no_train,
                                           log=lambda *a, **k: None)
         print(table)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from prismatic.bench import memory
+from prismatic.bench import memory, memory_check
 
 TINY = "tiny-dinosiglip+tiny-llama"
 
@@ -49,6 +49,6 @@ def test_the_7b_report_has_every_phase() -> None:
 @pytest.mark.slow
 def test_the_fp32_start_up_of_the_wide_tiny_model_measures_as_predicted(tmp_path) -> None:
     a = memory.analyze("tiny-wide", "full", frozen_dtype="fp32")
-    got = memory.run_child({"kind": "rank0", "model": "tiny-wide", "lora_rank": 32, "checkpoint": "",
+    got = memory_check.run_child({"kind": "rank0", "model": "tiny-wide", "lora_rank": 32, "checkpoint": "",
                             "case": "fp32-build", "stage": "full", "frozen_dtype": "fp32"})
     assert got["anon"] == pytest.approx(a.state_bytes, rel=0.05)
