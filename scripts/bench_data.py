@@ -3,7 +3,7 @@
 
     python scripts/bench_data.py [--data-dir DIR] [--mix bridge_orig] [--batches 300] [--every 25]
                                  [--batch-size 16] [--image-aug] [--shuffle-buffer 2000] [--threads 4]
-                                 [--format rlds|lerobot] [--dataset-modules M ...]
+                                 [--format rlds|lerobot] [--frame-encoding png|bmp] [--dataset-modules M ...]
 
 Without ``--data-dir`` the tiny ``bridge_orig`` / ``fractal20220817_data`` datasets of ``make_tiny_rlds.py``
 (real image shapes) are written to a temporary folder first. The pipeline is the trainer's: ``RLDSDataset`` ->
@@ -48,6 +48,8 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--tiny-steps", type=int, default=20)
     parser.add_argument("--format", choices=("rlds", "lerobot"), default=None,
                         help="measure the same episodes as RLDS (bench_rlds) or LeRobot (bench_lerobot, AV1)")
+    parser.add_argument("--frame-encoding", choices=("png", "bmp"), default="png",
+                        help="--format lerobot: how decoded frames wait in the shuffle buffer")
     parser.add_argument("--dataset-modules", nargs="*", default=[], help="modules that register datasets / mixtures")
     args = parser.parse_args(argv)
 
@@ -61,7 +63,8 @@ def main(argv: Optional[list[str]] = None) -> None:
             tmp = tempfile.TemporaryDirectory(prefix="bench_data_")
             data_dir = tmp.name
         t0 = time.perf_counter()
-        write_format_twins(data_dir, episodes=args.tiny_episodes, steps=args.tiny_steps)
+        write_format_twins(data_dir, episodes=args.tiny_episodes, steps=args.tiny_steps,
+                           frame_encoding=args.frame_encoding)
         print(f"twins ready in {data_dir} ({time.perf_counter() - t0:.1f}s)")
         args.mix = args.mix or f"bench_{args.format}"
     elif data_dir is None:

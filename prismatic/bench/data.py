@@ -38,7 +38,7 @@ def rss_mib(field: str = "VmRSS") -> float:
 
 
 def write_format_twins(data_dir: str | Path, *, episodes: int = 16, steps: int = 20, size: Optional[int] = None,
-                       video_codec: str = "av1") -> dict[str, Path]:
+                       video_codec: str = "av1", frame_encoding: str = "png") -> dict[str, Path]:
     """The tiny ``bridge_orig`` episodes as LeRobot ``bench_lerobot`` (``video_codec``, lerobot's defaults) and as
     RLDS ``bench_rlds`` (its decoded frames as PNG: the same pixels), in ``data_dir``; registers both."""
     from prismatic.vla.datasets.lerobot.convert import lerobot_to_rlds, rlds_to_lerobot
@@ -52,12 +52,13 @@ def write_format_twins(data_dir: str | Path, *, episodes: int = 16, steps: int =
             rlds_to_lerobot(tmp, "bridge_orig", lerobot, fps=5, video_codec=video_codec, overwrite=True)
     if not (data_dir / "bench_rlds").is_dir():
         lerobot_to_rlds(lerobot, data_dir, "bench_rlds")
-    register_format_twins(data_dir)
+    register_format_twins(data_dir, frame_encoding)
     return {"bench_rlds": data_dir / "bench_rlds", "bench_lerobot": lerobot}
 
 
-def register_format_twins(data_dir: str | Path) -> None:
-    """Register ``bench_rlds`` / ``bench_lerobot`` (identity transforms, the scene camera, 7-D actions)."""
+def register_format_twins(data_dir: str | Path, frame_encoding: str = "png") -> None:
+    """Register ``bench_rlds`` / ``bench_lerobot`` (identity transforms, the scene camera, 7-D actions; the LeRobot
+    frames wait in the shuffle buffer as ``frame_encoding``)."""
     from prismatic.vla.datasets.lerobot.config import identity_transform, register_lerobot_dataset
     from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, register_dataset
 
@@ -66,7 +67,7 @@ def register_format_twins(data_dir: str | Path) -> None:
                      identity_transform, overwrite=True)
     register_lerobot_dataset("bench_lerobot", root=str(Path(data_dir) / "bench_lerobot"),
                              cameras={"primary": "observation.images.image_0"}, state=["observation.state"],
-                             overwrite=True)
+                             frame_encoding=frame_encoding, overwrite=True)
 
 
 def build_pipeline(

@@ -12,6 +12,7 @@ A LeRobot dataset's config is an ordinary registry config (``image_obs_keys``, `
   state in ``state_obs_keys``, the action in ``action_keys`` (default ``["action"]``; several are concatenated);
   ``derived_keys`` lists keys the standardization transform adds (not checked against the dataset);
 * optional: ``tolerance_s`` (1e-4), ``video_backend`` (``"pyav"`` or ``"torchcodec"``), ``decoder_threads`` (1),
+  ``frame_encoding`` (``"png"`` or ``"bmp"``: how decoded frames wait in the shuffle buffer; see :mod:`.reader`),
   ``use_meta_stats`` (seed our statistics from ``meta/stats.json``; see :mod:`.statistics`).
 
 The standardization transform sees the raw trajectory of :mod:`.reader` and maps it to the 7-D end-effector (or

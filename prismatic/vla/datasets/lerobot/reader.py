@@ -17,9 +17,11 @@ The *raw trajectory* of one episode, handed to the dataset's standardization tra
 
 Episodes are read lazily, one per ``tf.numpy_function`` call, ``num_parallel_reads`` at a time: the episode's rows
 (only the row groups that hold them) from its data parquet, and each camera's frames from its MP4 (decoded from the
-keyframe before the episode's start, PNG-encoded frame by frame, so one raw frame at a time is in memory; see
+keyframe before the episode's start, encoded frame by frame, so one raw frame at a time is in memory; see
 :mod:`.video`) or, for ``image`` features, the PNG / JPEG bytes as stored. The pipeline decodes them after its
-shuffle buffer, as it does RLDS frames.
+shuffle buffer, as it does RLDS frames. Decoded video frames are re-encoded as PNG (``frame_encoding: "png"``, the
+default: compact in the shuffle buffer, lossless) or BMP (``"bmp"``: uncompressed, about 13x cheaper to encode at
+256 px, ``H x W x 3`` bytes per buffered frame; for small shuffle buffers).
 
 Order and splits follow the RLDS reader: ``train`` / ``val`` from ``info.json``'s ``splits`` when it has both,
 else the first 95 % of the episodes / the rest (rounded as tfds rounds ``train[:95%]``); ``world_size`` ranks get
@@ -74,6 +76,7 @@ class LeRobotSource:
     tolerance_s: float = video.DEFAULT_TOLERANCE_S
     video_backend: str = "pyav"
     decoder_threads: int = 1
+    frame_encoding: str = "png"
 
     @property
     def root(self) -> Path:
@@ -139,7 +142,11 @@ def load_source(name: str, data_dir: str | os.PathLike, config: Mapping[str, Any
         tolerance_s=float(config.get("tolerance_s", video.DEFAULT_TOLERANCE_S)),
         video_backend=str(config.get("video_backend", "pyav")),
         decoder_threads=int(config.get("decoder_threads", 1)),
+        frame_encoding=str(config.get("frame_encoding", "png")).lower(),
     )
+    if source.frame_encoding not in ENCODERS:
+        raise ValueError(f"dataset {name!r}: frame_encoding must be one of {sorted(ENCODERS)}, got "
+                         f"{source.frame_encoding!r}")
     if check_videos:
         first = meta.episodes[0]
         for cam in source.cameras:
@@ -250,8 +257,9 @@ def column_to_numpy(column: Any, feature: Mapping[str, Any], length: int, where:
     return out.astype(np_dtype, copy=False).reshape((length, *shape))
 
 
-def _read_rows(root: Path, episode: EpisodeInfo, columns: list[str]) -> Any:
-    """The episode's rows of ``columns`` from its data file (only the row groups that hold them)."""
+def _read_rows(root: Path, episode: EpisodeInfo, columns: list[str], optional: Sequence[str] = ()) -> Any:
+    """The episode's rows of ``columns`` (and of those ``optional`` columns the file has) from its data file, only
+    the row groups that hold them."""
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
@@ -264,6 +272,7 @@ def _read_rows(root: Path, episode: EpisodeInfo, columns: list[str]) -> Any:
     missing = [c for c in columns if c not in names]
     if missing:
         raise LeRobotFormatError(f"{path}: lacks the columns {missing} that info.json lists as features")
+    columns = list(dict.fromkeys(list(columns) + [c for c in optional if c in names]))
     start, stop = episode.row_offset, episode.row_offset + episode.length
     groups, first_row, row = [], None, 0
     for g in range(pf.metadata.num_row_groups):
@@ -295,6 +304,18 @@ def _png(frame: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
+def _bmp(frame: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(frame).save(buffer, format="BMP")
+    return buffer.getvalue()
+
+
+#: frame encodings for the pipeline (tf.io.decode_image reads both, losslessly)
+ENCODERS = {"png": _png, "bmp": _bmp}
+
+
 def read_episode(
     source: LeRobotSource,
     episode: EpisodeInfo,
@@ -305,9 +326,9 @@ def read_episode(
 ) -> dict[str, Any]:
     """One episode's features as numpy arrays ``{feature: [T, ...]}`` plus ``language_instruction``.
 
-    ``cameras`` (default: the source's) are returned as encoded frames (``image_format="png"``: object arrays of
-    bytes; ``image`` features keep their stored PNG / JPEG bytes), as uint8 ``[T, H, W, 3]`` (``"array"``), or as
-    empty strings (``"none"``, nothing decoded: what the statistics pass reads).
+    ``cameras`` (default: the source's) are returned as encoded frames (``image_format="png"`` or ``"bmp"``:
+    object arrays of bytes; ``image`` features keep their stored PNG / JPEG bytes), as uint8 ``[T, H, W, 3]``
+    (``"array"``), or as empty strings (``"none"``, nothing decoded: what the statistics pass reads).
     """
     meta = source.meta
     root = meta.root
@@ -315,9 +336,8 @@ def read_episode(
     features = meta.features
     numeric = [k for k, f in features.items() if f.get("dtype") not in CAMERA_DTYPES and k not in INDEX_COLUMNS]
     images = [k for k in cameras if features[k].get("dtype") == "image"]
-    columns = list(dict.fromkeys(numeric + images + [c for c in ("timestamp", "frame_index", "index", "task_index")
-                                                       if c in _columns_of(root / episode.data_file)]))
-    table = _read_rows(root, episode, columns)
+    table = _read_rows(root, episode, list(dict.fromkeys(numeric + images)),
+                       optional=("timestamp", "frame_index", "index", "task_index"))
     T = episode.length
     where = f"{root / episode.data_file}, episode {episode.index}"
     out: dict[str, Any] = {}
@@ -352,22 +372,17 @@ def read_episode(
             out[cam] = _image_column(table.column(cam), root, image_format, f"{where}, camera {cam!r}")
         else:
             seg = episode.videos[cam]
-            encode = _png if image_format == "png" else (lambda f: f)
+            encode = ENCODERS.get(image_format, _as_is)
             frames = video.decode_frames(
                 root / seg.path, seg.from_timestamp + timestamps, encode, tolerance_s=source.tolerance_s,
                 backend=source.video_backend, threads=source.decoder_threads, stats=decode_stats,
             )
-            out[cam] = np.asarray(frames, dtype=object) if image_format == "png" else np.stack(frames)
+            out[cam] = np.asarray(frames, dtype=object) if image_format in ENCODERS else np.stack(frames)
     return out
 
 
-def _columns_of(path: Path) -> set[str]:
-    import pyarrow.parquet as pq
-
-    try:
-        return set(pq.read_schema(path).names)
-    except Exception as e:  # noqa: BLE001
-        raise LeRobotFormatError(f"{path}: cannot read the parquet file ({e}); re-download it") from e
+def _as_is(frame: np.ndarray) -> np.ndarray:
+    return frame
 
 
 def _image_column(column: Any, root: Path, image_format: str, where: str) -> np.ndarray:
@@ -384,7 +399,7 @@ def _image_column(column: Any, root: Path, image_format: str, where: str) -> np.
         if not data:
             raise LeRobotFormatError(f"{where}: a frame has neither bytes nor a path")
         out.append(data)
-    if image_format == "png":
+    if image_format in ENCODERS:
         return np.asarray(out, dtype=object)
     from PIL import Image
 
@@ -463,7 +478,7 @@ def read_raw_trajectories(
                 np.int32: tf.int32, np.int16: tf.int16, np.int8: tf.int8, np.uint8: tf.uint8, np.uint16: tf.uint16,
                 np.uint32: tf.uint32, np.uint64: tf.uint64, np.bool_: tf.bool}
     order = episode_order(source, split, shuffle, seed)
-    image_format = "png" if decode_images else "none"
+    image_format = source.frame_encoding if decode_images else "none"
 
     def load(position: np.ndarray) -> list[np.ndarray]:
         episode = source.meta.episodes[int(position)]

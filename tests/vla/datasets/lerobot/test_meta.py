@@ -65,6 +65,8 @@ def test_malformed_folders_say_which_file_and_the_fix(v30: Path, tmp_path: Path)
     cfg = lerobot_config(root=str(v30), cameras={"primary": "observation.state"})
     with pytest.raises(LeRobotFormatError, match="not a camera"):
         load_source("bad", tmp_path, cfg)
+    with pytest.raises(ValueError, match="frame_encoding must be one of"):
+        load_source("bad", tmp_path, lerobot_config(root=str(v30), cameras={"primary": CAMERA}, frame_encoding="jpg"))
     # a key the transform adds is not checked
     cfg = lerobot_config(root=str(v30), cameras={"primary": CAMERA}, state=["eef"], derived_keys=["eef"])
     assert load_source("ok", tmp_path, cfg).cameras == [CAMERA]

@@ -52,6 +52,16 @@ def test_same_episodes_same_stream_as_rlds(twins: Path) -> None:
         np.testing.assert_array_equal(a["action"], b["action"])
         assert a["language_instruction"] == b["language_instruction"]
         assert (a["dataset_name"], b["dataset_name"]) == (b"twin_rlds", b"twin_lerobot")
+    # frames waiting as BMP instead of PNG: the same pixels
+    from prismatic.vla.datasets.lerobot.config import register_lerobot_dataset
+    from lerobot_test_helpers import identity
+
+    register_lerobot_dataset("twin_bmp", root=str(twins / "twin_lerobot"), cameras={"primary": CAMERA_CONVERTED},
+                             state=["observation.state"], state_encoding=-1, action_encoding=1, transform=identity,
+                             frame_encoding="bmp", overwrite=True)
+    _, bmp = _stream("twin_bmp", twins, 30)
+    for a, b in zip(rlds, bmp):
+        np.testing.assert_array_equal(a["observation"]["image_primary"], b["observation"]["image_primary"])
     # with chunking (history + future actions) too
     _, rlds = _stream("twin_rlds", twins, 20, window_size=2, future_action_window_size=3)
     _, lero = _stream("twin_lerobot", twins, 20, window_size=2, future_action_window_size=3)
