@@ -69,7 +69,8 @@ def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) ->
 
 def unused_modules(model: nn.Module) -> list[nn.Module]:
     """Modules the VLA's forward never runs: in each timm ViT the last block (features come from the
-    second-to-last, SPEC §1), the final norm and the pooling / classifier head. Kept for the checkpoint format."""
+    second-to-last, SPEC §1), the final norm and the pooling / classifier head; with the ``l1`` action head, the LM
+    head (actions come from the head's MLP). Kept for the checkpoint format."""
     from timm.models.vision_transformer import VisionTransformer
 
     out: list[nn.Module] = []
@@ -78,6 +79,8 @@ def unused_modules(model: nn.Module) -> list[nn.Module]:
             out.append(module.blocks[-1])
             out.extend(m for m in (module.norm, module.fc_norm, getattr(module, "attn_pool", None), module.head)
                        if isinstance(m, nn.Module))
+        elif getattr(getattr(module, "config", None), "action_head", None) == "l1" and hasattr(module, "language_model"):
+            out.append(module.language_model.get_output_embeddings())
     return out
 
 

@@ -228,3 +228,17 @@ def test_lora_from_a_checkpoint_saves_adapters_only_and_resumes_exactly(straight
 
     merged, _ = load_checkpoint(root / "runs" / "lora-straight" / "hf")
     assert not any("lora" in n for n, _ in merged.named_parameters())
+
+
+@pytest.mark.slow
+def test_the_l1_head_on_chunks_resumes_exactly_on_two_ranks(mix) -> None:
+    """A parallel head (l1, 2-step chunks) on the mixture with accumulation 2: 3 steps + resume == 6 straight."""
+    data, root = mix
+    head = ["--vla.action_head", "l1", "--vla.action_chunk", "2", "--dataset_modules", f"[{root / 'killer.py'}]"]
+    ok(torchrun(data, root / "runs", "l1-straight", "--vla.max_steps", "6", *head))
+    ok(torchrun(data, root / "runs", "l1-resumed", "--vla.max_steps", "3", *head))
+    ok(torchrun(data, root / "runs", "l1-resumed", "--vla.max_steps", "6", "--resume", "true", *head))
+    a, b = metrics(root / "runs" / "l1-straight"), metrics(root / "runs" / "l1-resumed")
+    assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
+    assert all("bridge_orig/l1_loss" in r or "fractal20220817_data/l1_loss" in r for r in b)
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
