@@ -19,8 +19,7 @@ import torch
 import torch.distributed as dist
 
 from prismatic.vla.action_tokenizer import ActionTokenizer
-
-IGNORE_INDEX = -100
+from prismatic.vla.datasets.datasets import IGNORE_INDEX
 
 #: the columns of one row of sums
 COLUMNS = ("loss_sum", "supervised", "action_tokens", "correct", "l1_sum", "samples")

@@ -32,11 +32,10 @@ from prismatic.training.optim import build_optimizer, build_scheduler
 from prismatic.training.runs import check_resume_compatible, export_run, save_run_config
 from prismatic.training.stages import count_parameters
 from prismatic.util.progress import progress_bar
-from prismatic.vla.datasets import PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
+from prismatic.vla.datasets import IGNORE_INDEX, PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
 from prismatic.vla.datasets.normalization import save_dataset_statistics
 
 _log = logging.getLogger("train")
-IGNORE_INDEX = -100
 
 
 @dataclass
