@@ -34,6 +34,11 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     action_chunk: int = 1
     #: action dimensions D (the parallel heads' placeholders per chunk step; 7 for the EEF convention)
     action_dim: int = 7
+    #: camera views the model sees, in this order (patches concatenated): primary (the paper), wrist (OpenVLA-OFT)
+    camera_views: tuple[str, ...] = ("primary",)
+    #: proprioceptive state dimensions given to the model as one token (0: none, the paper); the dataset's
+    #: ``proprio`` must have this many
+    proprio_dim: int = 0
 
     #: full | frozen-vision | last-layer | sandwich | lora   (prismatic.training.stages)
     stage: str = "full"

@@ -38,6 +38,10 @@ class PrismaticConfig(PreTrainedConfig):
     timm_model_kwargs: list[dict[str, Any]] | None = None
     hf_llm_id: str | None = None
     tie_word_embeddings: bool = False
+    #: camera views per observation (1 in the release): each goes through the same vision backbone and their
+    #: patches are concatenated in input order (primary first, then wrist); ``pixel_values`` stack them along
+    #: channels, ``[B, num_images_in_input * 3 * n_backbones, H, W]``
+    num_images_in_input: int = 1
 
     def __post_init__(self, **kwargs: Any) -> None:
         specs = None
@@ -90,3 +94,6 @@ class OpenVLAConfig(PrismaticConfig):
     action_chunk: int = 1
     #: action dimensions (D) of the parallel heads' placeholders (the tokens head reads it from the statistics)
     action_dim: int | None = None
+    #: proprioceptive state dimensions (0 in the release: no state input). The normalized state is projected to
+    #: one token by a small MLP, placed right after the image patches (SPEC §1 layout: BOS, patches, state, text)
+    proprio_dim: int = 0

@@ -1,8 +1,10 @@
 """The Prismatic VLM and OpenVLA as HF ``PreTrainedModel`` classes: the one implementation used for training,
 checkpoints in the released layout, and inference.
 
-Sequence layout (SPEC §1): ``[BOS] + [projected patches] + [rest of the tokens]``. Patches are spliced in after the
-first *attended* token of each row, which is index 0 for right-padded training batches (as in the release) and
+Sequence layout (SPEC §1): ``[BOS] + [projected patches] + [rest of the tokens]``. With several camera views the
+patches are those of each view in input order (primary, then wrist); with a proprioceptive input its one token
+follows the patches: ``[BOS] + [primary patches] + [wrist patches] + [state] + [text]``. This block is spliced in
+after the first *attended* token of each row, which is index 0 for right-padded training batches (as in the release) and
 after the left padding for batched generation, so a row's sequence, positions and result do not depend on what
 else is in the batch.
 """
@@ -23,9 +25,9 @@ from transformers.modeling_outputs import ModelOutput
 from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_action_head, parallel_attention_mask
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
 from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
-from prismatic.models.projectors import build_projector
+from prismatic.models.projectors import ProprioProjector, build_projector
 from prismatic.vla.action_tokenizer import ActionTokenizer
-from prismatic.vla.normalization import resolve_unnorm_key, unnormalize_actions
+from prismatic.vla.normalization import normalize, resolve_unnorm_key, unnormalize_actions
 
 IGNORE_INDEX = -100
 
@@ -132,23 +134,48 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         return self.language_model.get_decoder()
 
     @property
+    def num_images(self) -> int:
+        return int(getattr(self.config, "num_images_in_input", 1) or 1)
+
+    @property
     def num_patches(self) -> int:
-        return self.vision_backbone.num_patches
+        """Positions the observation inserts into the sequence: every view's patches, plus the state token."""
+        return self.vision_backbone.num_patches * self.num_images + int(hasattr(self, "proprio_projector"))
 
     def check_pixel_values(self, pixel_values: torch.Tensor) -> None:
         """Raise a clear error for pixel values the vision backbone cannot take."""
         size = self.config.image_sizes[0]
-        channels = 3 * self.config.num_backbones
+        channels = 3 * self.config.num_backbones * self.num_images
         if pixel_values.ndim != 4 or pixel_values.shape[1:] != (channels, size, size):
+            views = f" ({self.num_images} camera views stacked along channels)" if self.num_images > 1 else ""
             raise ValueError(
-                f"pixel_values must have shape [B, {channels}, {size}, {size}] for this model, got "
+                f"pixel_values must have shape [B, {channels}, {size}, {size}] for this model{views}, got "
                 f"{tuple(pixel_values.shape)}; build them with the model's PrismaticProcessor / image processor"
             )
 
     def embed_images(self, pixel_values: torch.Tensor) -> torch.Tensor:
-        """Projected patch embeddings ``[B, P, H]``."""
+        """Projected patch embeddings ``[B, N * P, H]`` of the ``N`` views, in input order (one backbone pass)."""
         self.check_pixel_values(pixel_values)
-        return self.projector(self.vision_backbone(pixel_values))
+        batch, n = pixel_values.shape[0], self.num_images
+        views = pixel_values.reshape(batch * n, pixel_values.shape[1] // n, *pixel_values.shape[2:])
+        patches = self.vision_backbone(views)
+        return self.projector(patches.reshape(batch, n * patches.shape[1], patches.shape[2]))
+
+    def embed_observation(self, pixel_values: torch.Tensor, proprio: torch.Tensor | None = None) -> torch.Tensor:
+        """The block spliced in after BOS, ``[B, num_patches, H]``: projected patches, then the state token."""
+        projected = self.embed_images(pixel_values)
+        projector = getattr(self, "proprio_projector", None)
+        if projector is None:
+            if proprio is not None:
+                raise ValueError("this model takes no proprio input (its config has proprio_dim=0); drop proprio")
+            return projected
+        dim = projector.fc1.in_features
+        if proprio is None or proprio.ndim != 2 or tuple(proprio.shape) != (pixel_values.shape[0], dim):
+            got = None if proprio is None else tuple(proprio.shape)
+            raise ValueError(f"this model needs proprio of shape [B, {dim}] = [{pixel_values.shape[0]}, {dim}] "
+                             f"(the normalized robot state), got {got}")
+        state = projector(proprio.to(device=projected.device, dtype=projector.fc1.weight.dtype))
+        return torch.cat([projected, state.to(projected.dtype)], dim=1)
 
     def forward(
         self,
@@ -162,6 +189,7 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         use_cache: bool | None = None,
         output_projector_features: bool = False,
         logits_to_keep: int | torch.Tensor = 0,
+        proprio: torch.FloatTensor | None = None,
         **kwargs: Any,
     ) -> PrismaticCausalLMOutputWithPast:
         past_len = cache.get_seq_length() if cache is not None else 0
@@ -187,7 +215,7 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         batch = input_ids.shape[0]
         if pixel_values.shape[0] != batch:
             raise ValueError(f"got {pixel_values.shape[0]} images for {batch} prompts; pass one image per prompt")
-        projected = self.embed_images(pixel_values)
+        projected = self.embed_observation(pixel_values, proprio)
         text_embeds = self.get_input_embeddings()(input_ids)
         projected = projected.to(text_embeds.dtype)
         insert_after = first_attended_index(attention_mask, batch, input_ids.device)
@@ -235,6 +263,7 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         attention_mask: torch.Tensor | None = None,
         pixel_values: torch.FloatTensor | None = None,
         is_first_iteration: bool | None = False,
+        proprio: torch.FloatTensor | None = None,
         **kwargs: Any,
     ) -> dict[str, Any]:
         prefill = cache is None or cache.get_seq_length() == 0
@@ -244,6 +273,8 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
                   "use_cache": kwargs.get("use_cache", True)}
         if prefill:
             inputs["pixel_values"] = pixel_values
+            if proprio is not None:
+                inputs["proprio"] = proprio
         return inputs
 
 
@@ -268,6 +299,9 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
                                  self.base_vocab_size - config.n_action_bins, config.n_action_bins)
         if head is not None:
             self.action_head = head
+        if config.proprio_dim:
+            self.proprio_projector = ProprioProjector(config.proprio_dim, config.text_config.hidden_size)
+        if head is not None or config.proprio_dim:
             self.post_init()
 
     @property
@@ -282,14 +316,14 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
     def forward(self, input_ids: torch.LongTensor | None = None, attention_mask: torch.Tensor | None = None,
                 pixel_values: torch.FloatTensor | None = None, labels: torch.LongTensor | None = None,
                 actions: torch.FloatTensor | None = None, num_items_in_batch: torch.Tensor | None = None,
-                **kwargs: Any) -> PrismaticCausalLMOutputWithPast:
+                proprio: torch.FloatTensor | None = None, **kwargs: Any) -> PrismaticCausalLMOutputWithPast:
         """The release's forward for the ``tokens`` head; one bidirectional pass over the placeholders for the
         parallel heads (``labels`` hold the action ids at the placeholders, ``actions`` the normalized targets)."""
         if not self.parallel or pixel_values is None or kwargs.get("cache") is not None:
             if num_items_in_batch is not None:
                 kwargs["num_items_in_batch"] = num_items_in_batch
             return super().forward(input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values,
-                                   labels=labels, **kwargs)
+                                   labels=labels, proprio=proprio, **kwargs)
         if attention_mask is None:
             attention_mask = torch.ones_like(input_ids)
         text_actions = (input_ids == self.placeholder_id) & attention_mask.bool()
@@ -299,7 +333,7 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
                              f"got {text_actions.sum(1).tolist()}; build inputs with the model's processor / the "
                              f"RLDSBatchTransform of this head")
         batch = input_ids.shape[0]
-        projected = self.embed_images(pixel_values)
+        projected = self.embed_observation(pixel_values, proprio)
         text_embeds = self.get_input_embeddings()(input_ids)
         queries = self.action_head.queries.to(text_embeds.dtype).repeat(batch, 1)
         text_embeds = text_embeds.masked_scatter(text_actions[..., None], queries)
@@ -367,7 +401,7 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
     @torch.inference_mode()
     def greedy_action_tokens(
         self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
-        static_cache: bool = False,
+        static_cache: bool = False, proprio: torch.FloatTensor | None = None,
     ) -> torch.LongTensor:
         """Exactly ``n_tokens`` greedy tokens per row: one prefill, then a KV-cached argmax loop.
 
@@ -383,7 +417,7 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
             total = input_ids.shape[1] + self.num_patches + n_tokens
             cache = StaticCache(config=self.config.text_config, max_cache_len=total)
         out = self(input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, use_cache=True,
-                   cache=cache, logits_to_keep=1)
+                   cache=cache, logits_to_keep=1, proprio=proprio)
         cache, mask = out.cache, out.attention_mask
         next_tok = out.logits[:, -1].argmax(dim=-1)
         tokens = [next_tok]
@@ -403,7 +437,8 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
         **generate_kwargs: Any,
     ) -> torch.LongTensor:
-        """The same tokens through HF ``generate`` (for sampling or other generation options)."""
+        """The same tokens through HF ``generate`` (for sampling or other generation options; ``proprio`` may be
+        among them)."""
         generate_kwargs = {"do_sample": False, **generate_kwargs}
         generated = self.generate(
             input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, max_new_tokens=n_tokens,
@@ -420,6 +455,7 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         unnorm_key: str | None = None,
         use_generate: bool = False,
         static_cache: bool = False,
+        proprio: np.ndarray | torch.Tensor | None = None,
         **generate_kwargs: Any,
     ) -> np.ndarray:
         """Greedy action prediction, un-normalized with the statistics of ``unnorm_key`` (SPEC §4).
@@ -428,7 +464,9 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         padding) gives ``(B, action_dim)``, each row equal to its single call. ``generate_kwargs`` other than
         ``do_sample=False`` (or ``use_generate=True``) route through HF ``generate``. ``static_cache=True`` decodes
         greedily with a preallocated KV cache (:meth:`greedy_action_tokens`; the same ids); parallel heads decode in
-        one forward pass and ignore it.
+        one forward pass and ignore it. A model with several camera views takes them stacked in ``pixel_values``
+        (``processor(prompt, [primary, wrist])``); one with ``proprio_dim`` takes the raw robot state ``proprio``
+        (``(P,)`` or ``(B, P)``), normalized here with the ``proprio`` statistics of ``unnorm_key``.
         """
         if input_ids is None or pixel_values is None:
             raise ValueError("predict_action needs input_ids and pixel_values (use the model's PrismaticProcessor)")
@@ -439,11 +477,15 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
                              f"predicts {self.config.action_dim}-D ones; pick the statistics it was trained with")
         ids, mask = self._left_align(input_ids, attention_mask)
         pixel_values = pixel_values.to(device=self.device, dtype=self.vision_dtype)
+        state = self.normalized_proprio(proprio, key, ids.shape[0])
+        if state is not None:
+            generate_kwargs["proprio"] = state
         if self.parallel:
-            normalized = self.parallel_actions(ids, mask, pixel_values)
+            normalized = self.parallel_actions(ids, mask, pixel_values, proprio=state)
             actions = unnormalize_actions(normalized, self.get_action_stats(key))
         else:
-            sampling = {k: v for k, v in generate_kwargs.items() if not (k == "do_sample" and v is False)}
+            sampling = {k: v for k, v in generate_kwargs.items()
+                        if not (k == "do_sample" and v is False) and k != "proprio"}
             if use_generate or sampling:
                 if static_cache:
                     raise ValueError("static_cache=True is the greedy decoder's; drop use_generate and sampling "
@@ -451,21 +493,43 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
                 tokens = self.generate_action_tokens(ids, mask, pixel_values, chunk * action_dim, **generate_kwargs)
             else:
                 tokens = self.greedy_action_tokens(ids, mask, pixel_values, chunk * action_dim,
-                                                   static_cache=static_cache)
+                                                   static_cache=static_cache, proprio=state)
             actions = self.decode_actions(tokens.cpu().numpy().reshape(-1, chunk, action_dim), key)
         if chunk == 1:
             actions = actions[:, 0]  # the release's (B, D)
         return actions[0] if actions.shape[0] == 1 and input_ids.shape[0] == 1 else actions
 
+    def normalized_proprio(self, proprio: np.ndarray | torch.Tensor | None, unnorm_key: str, batch: int
+                           ) -> torch.Tensor | None:
+        """The raw state ``(P,)`` / ``(B, P)`` normalized with the dataset's ``proprio`` statistics, ``[B, P]``."""
+        dim = self.config.proprio_dim
+        if not dim:
+            if proprio is not None:
+                raise ValueError("this model takes no proprio input (its config has proprio_dim=0); drop proprio")
+            return None
+        if proprio is None:
+            raise ValueError(f"this model needs proprio: the robot state, {dim} values per observation")
+        state = np.asarray(proprio.detach().cpu() if isinstance(proprio, torch.Tensor) else proprio, np.float64)
+        state = state.reshape(1, -1) if state.ndim == 1 else state
+        if state.shape != (batch, dim):
+            raise ValueError(f"proprio must have shape ({dim},) or ({batch}, {dim}) for {batch} prompt(s), "
+                             f"got {tuple(np.shape(proprio))}")
+        stats = self.norm_stats[unnorm_key].get("proprio")
+        if stats is None or len(stats.get("q01", ())) != dim:
+            raise ValueError(f"the statistics of {unnorm_key!r} have no {dim}-D proprio entry; this model needs them "
+                             f"to normalize the state (train with the dataset's proprio)")
+        normalized = normalize(state, {k: v for k, v in stats.items() if k != "mask"})
+        return torch.as_tensor(normalized, dtype=torch.float32, device=self.device)
+
     @torch.inference_mode()
-    def parallel_actions(self, ids: torch.LongTensor, mask: torch.Tensor, pixel_values: torch.FloatTensor
-                         ) -> np.ndarray:
+    def parallel_actions(self, ids: torch.LongTensor, mask: torch.Tensor, pixel_values: torch.FloatTensor,
+                         proprio: torch.Tensor | None = None) -> np.ndarray:
         """Normalized actions ``[B, K, D]`` of a parallel head in one forward pass over appended placeholders."""
         n = self.config.action_chunk * self.config.action_dim
         holders = torch.full((ids.shape[0], n), self.placeholder_id, dtype=ids.dtype, device=ids.device)
         ids = torch.cat([ids, holders], dim=1)
         mask = torch.cat([mask, torch.ones_like(holders, dtype=mask.dtype)], dim=1)
-        out = self(input_ids=ids, attention_mask=mask, pixel_values=pixel_values).action_outputs
+        out = self(input_ids=ids, attention_mask=mask, pixel_values=pixel_values, proprio=proprio).action_outputs
         if "tokens" in out:
             return self.action_tokenizer.decode(out["tokens"].cpu().numpy())
         return out["actions"].float().cpu().numpy()

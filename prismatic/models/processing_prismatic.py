@@ -73,6 +73,7 @@ class PrismaticImageProcessor(BaseImageProcessor):
         tvf_normalize_params: list[dict[str, Any]] | None = None,
         tvf_do_letterbox: bool | None = None,
         tvf_letterbox_fill: list[int] | None = None,
+        num_images_in_input: int = 1,
         **kwargs: Any,
     ) -> None:
         if image_resize_strategy not in RESIZE_STRATEGIES:
@@ -94,6 +95,8 @@ class PrismaticImageProcessor(BaseImageProcessor):
         ]
         self.tvf_do_letterbox = image_resize_strategy == "letterbox" if tvf_do_letterbox is None else tvf_do_letterbox
         self.tvf_letterbox_fill = tvf_letterbox_fill
+        #: camera views per observation; several are transformed alike and stacked along channels, in order
+        self.num_images_in_input = int(num_images_in_input)
         if self.tvf_do_letterbox and self.tvf_letterbox_fill is None:
             self.tvf_letterbox_fill = [int(round(255 * c)) for c in self.means[0]]
         super().__init__(**kwargs)
@@ -102,8 +105,12 @@ class PrismaticImageProcessor(BaseImageProcessor):
               "tvf_resize_params", "tvf_crop_params", "tvf_normalize_params", "tvf_do_letterbox", "tvf_letterbox_fill")
 
     def to_dict(self) -> dict[str, Any]:
-        """Every field of the released file, ``None`` values included."""
-        return {**super().to_dict(), **{k: getattr(self, k) for k in self.FIELDS}}
+        """Every field of the released file, ``None`` values included (``num_images_in_input`` only when > 1, so
+        single-view files stay byte-for-byte the release's)."""
+        out = {**super().to_dict(), **{k: getattr(self, k) for k in self.FIELDS}}
+        if self.num_images_in_input == 1:
+            out.pop("num_images_in_input", None)
+        return out
 
     @classmethod
     def from_model_config(cls, config: Any) -> "PrismaticImageProcessor":
@@ -116,6 +123,7 @@ class PrismaticImageProcessor(BaseImageProcessor):
             interpolations=["bicubic"] * len(specs),
             means=[list(s.mean) for s in specs],
             stds=[list(s.std) for s in specs],
+            num_images_in_input=getattr(config, "num_images_in_input", 1),
         )
 
     def transform(self, image: Image.Image | np.ndarray) -> torch.Tensor:
@@ -139,10 +147,23 @@ class PrismaticImageProcessor(BaseImageProcessor):
     def __call__(self, images: Any, return_tensors: str | None = "pt", **kwargs: Any) -> BatchFeature:
         return self.preprocess(images, return_tensors=return_tensors, **kwargs)
 
-    def preprocess(self, images: Any, return_tensors: str | None = "pt", **_: Any) -> BatchFeature:
-        if not isinstance(images, (list, tuple)):
+    def observations(self, images: Any) -> list[list[Any]]:
+        """``images`` as a list of observations, each a list of ``num_images_in_input`` views. One view: an image
+        or a list of images (a batch). Several: ``[primary, wrist]`` (one observation) or a list of those."""
+        n = self.num_images_in_input
+        if n == 1:
+            return [[img] for img in (images if isinstance(images, (list, tuple)) else [images])]
+        if isinstance(images, (list, tuple)) and images and not isinstance(images[0], (list, tuple)):
             images = [images]
-        pixel_values = torch.stack([self.transform(img) for img in images])
+        if not isinstance(images, (list, tuple)) or any(not isinstance(o, (list, tuple)) or len(o) != n
+                                                        for o in images):
+            raise ValueError(f"this model takes {n} camera views per observation: pass images=[primary, wrist, ...] "
+                             f"({n} images) for one prompt, or a list of such lists for a batch")
+        return [list(o) for o in images]
+
+    def preprocess(self, images: Any, return_tensors: str | None = "pt", **_: Any) -> BatchFeature:
+        obs = self.observations(images)
+        pixel_values = torch.stack([torch.cat([self.transform(img) for img in views], dim=0) for views in obs])
         return BatchFeature(data={"pixel_values": pixel_values}, tensor_type=return_tensors)
 
 
@@ -163,12 +184,15 @@ class PrismaticProcessor(ProcessorMixin):
         **_: Any,
     ) -> BatchFeature:
         texts = [text] if isinstance(text, str) else list(text)
-        image_list = list(images) if isinstance(images, (list, tuple)) else [images]
-        if len(texts) != len(image_list):
-            raise ValueError(f"got {len(texts)} prompts and {len(image_list)} images; pass one image per prompt")
+        observations = self.image_processor.observations(images)
+        if len(texts) != len(observations):
+            what = "image" if self.image_processor.num_images_in_input == 1 else "observation (list of views)"
+            raise ValueError(f"got {len(texts)} prompts and {len(observations)} {what}s; pass one {what} per prompt")
         if len(texts) > 1 and not padding:
             padding = True
-        pixel_values = self.image_processor(image_list, return_tensors=return_tensors)["pixel_values"]
+        pixel_values = self.image_processor(observations if self.image_processor.num_images_in_input > 1
+                                            else [o[0] for o in observations],
+                                            return_tensors=return_tensors)["pixel_values"]
         text_inputs = self.tokenizer(texts, return_tensors=return_tensors, padding=padding, truncation=truncation,
                                      max_length=max_length)
         return BatchFeature(data={**text_inputs, "pixel_values": pixel_values})

@@ -49,6 +49,19 @@ class FusedGELUMLPProjector(nn.Module):
         return self.fc3(self.act_fn2(self.fc2(self.act_fn1(self.fc1(fused_patches)))))
 
 
+class ProprioProjector(nn.Module):
+    """The robot state ``[B, P]`` (normalized) -> one LLM token ``[B, 1, H]``: Linear(P -> H), GELU, Linear(H -> H)."""
+
+    def __init__(self, proprio_dim: int, llm_dim: int) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(proprio_dim, llm_dim, bias=True)
+        self.fc2 = nn.Linear(llm_dim, llm_dim, bias=True)
+        self.act_fn1 = nn.GELU()
+
+    def forward(self, proprio: torch.Tensor) -> torch.Tensor:
+        return self.fc2(self.act_fn1(self.fc1(proprio))).unsqueeze(1)
+
+
 PROJECTORS: dict[str, type[nn.Module]] = {
     "linear": LinearProjector,
     "gelu-mlp": GELUMLPProjector,

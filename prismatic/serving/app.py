@@ -1,7 +1,8 @@
 """The policy server's FastAPI app: ``POST /act`` as in SPEC §6, ``GET /health``, ``GET /metadata``.
 
-``POST /act`` takes ``{"image": <json_numpy uint8 H x W x 3>, "instruction": str, "unnorm_key": optional str}`` and
-answers the action as a JSON array of floats, so clients written for the released server
+``POST /act`` takes ``{"image": <json_numpy uint8 H x W x 3>, "instruction": str, "unnorm_key": optional str}``
+(plus ``image_wrist`` and ``proprio`` for models that take a wrist camera / the robot state, as ``/metadata``'s
+``inputs`` say) and answers the action as a JSON array of floats, so clients written for the released server
 (``json_numpy.patch(); requests.post(url, json=payload)``) work unchanged; the release's ``{"encoded": "<that JSON
 as a string>"}`` wrapping is accepted too. Unlike the release (which answers every failure with the bare string
 "error"), each bad request gets a 4xx and a JSON body ``{"error": "<the problem and the fix>"}``, and the server keeps
@@ -41,7 +42,8 @@ DEFAULT_MAX_INSTRUCTION_CHARS = 1000
 #: beyond it the connection is cut.
 DRAIN_FACTOR = 4
 ACT_SCHEMA = ('{"image": <json_numpy-encoded uint8 array H x W x 3>, "instruction": <str>, '
-              '"unnorm_key": <optional str>}')
+              '"unnorm_key": <optional str>, "image_wrist": <the same, for models with a wrist camera>, '
+              '"proprio": <list of floats, for models with a state input>}')
 
 
 class ApiError(Exception):
@@ -121,11 +123,11 @@ def create_app(
     async def act(request: Request) -> JSONResponse:
         check_auth(request)
         body = await read_body(request, max_body_bytes)
-        image, instruction, unnorm_key = await run_in_threadpool(
+        image, instruction, unnorm_key, extra = await run_in_threadpool(
             parse_act_request, body, policy, max_image_side, max_instruction_chars
         )
         try:
-            future = policy.submit(image, instruction, unnorm_key)
+            future = policy.submit(image, instruction, unnorm_key, **extra)
         except PolicyBusyError as exc:
             raise ApiError(503, f"server busy: {exc}", {"Retry-After": "1"}) from None
         try:
@@ -164,8 +166,9 @@ async def read_body(request: Request, limit: int) -> bytes:
 
 def parse_act_request(
     body: bytes, policy: Policy, max_image_side: int, max_instruction_chars: int
-) -> tuple[np.ndarray, str, str]:
-    """Decode and validate a ``/act`` body; returns ``(image, instruction, unnorm_key)`` or raises ``ApiError``."""
+) -> tuple[np.ndarray, str, str, dict[str, Any]]:
+    """Decode and validate a ``/act`` body; returns ``(image, instruction, unnorm_key, {image_wrist, proprio})``
+    or raises ``ApiError``."""
     if not body.strip():
         raise ApiError(400, f"empty request body; POST /act expects JSON {ACT_SCHEMA}")
     payload = _loads(body)
@@ -193,18 +196,25 @@ def parse_act_request(
         raise ApiError(422, f"'unnorm_key' must be a string or null, got {type(unnorm_key).__name__}; "
                             f"valid keys: {policy.unnorm_keys}")
     image = payload["image"]
+    for name in ("image", "image_wrist"):
+        if payload.get(name) is None:
+            continue
+        try:
+            check_image(payload[name])
+        except ValueError as exc:
+            raise ApiError(422, f"bad {name!r}: {exc}") from None
+        if max(payload[name].shape[:2]) > max_image_side:
+            raise ApiError(413, f"bad {name!r}: {payload[name].shape[0]} x {payload[name].shape[1]} exceeds the "
+                                f"limit of {max_image_side} pixels a side; resize it first (the model sees 224 x 224)")
     try:
-        check_image(image)
+        wrist, proprio = policy.check_inputs(payload.get("image_wrist"), payload.get("proprio"))
     except ValueError as exc:
-        raise ApiError(422, f"bad 'image': {exc}") from None
-    if max(image.shape[:2]) > max_image_side:
-        raise ApiError(413, f"bad 'image': {image.shape[0]} x {image.shape[1]} exceeds the limit of "
-                            f"{max_image_side} pixels a side; resize it first (the model sees 224 x 224)")
+        raise ApiError(422, f"{exc}; this model's inputs: {policy.inputs}") from None
     try:
         key = policy.resolve_unnorm_key(unnorm_key)
     except (ValueError, KeyError) as exc:
         raise ApiError(422, f"bad 'unnorm_key': {exc}") from None
-    return image, instruction, key
+    return image, instruction, key, {"image_wrist": wrist, "proprio": proprio}
 
 
 def _loads(body: bytes) -> Any:

@@ -55,14 +55,16 @@ class PolicyClient:
         if api_key is not None:
             self.headers[API_KEY_HEADER] = api_key
 
-    def act(self, image: Any, instruction: str, unnorm_key: str | None = None) -> np.ndarray:
+    def act(self, image: Any, instruction: str, unnorm_key: str | None = None, image_wrist: Any = None,
+            proprio: Any = None) -> np.ndarray:
         """The action (float64, ``(action_dim,)``; ``(K, action_dim)`` from a chunked model) for one RGB frame
-        (uint8 ``H x W x 3`` array or PIL image)."""
-        image = np.asarray(image)
-        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
-            raise ValueError(f"image must be a uint8 H x W x 3 RGB array, got dtype {image.dtype} and shape "
-                             f"{image.shape}")
-        payload: dict[str, Any] = {"image": np.ascontiguousarray(image), "instruction": instruction}
+        (uint8 ``H x W x 3`` array or PIL image), with the wrist frame and the raw robot state for models that take
+        them (``metadata()["inputs"]``)."""
+        payload: dict[str, Any] = {"image": _rgb(image, "image"), "instruction": instruction}
+        if image_wrist is not None:
+            payload["image_wrist"] = _rgb(image_wrist, "image_wrist")
+        if proprio is not None:
+            payload["proprio"] = np.asarray(proprio, dtype=np.float64).tolist()
         if unnorm_key is not None:
             payload["unnorm_key"] = unnorm_key
         reply = self._request("POST", "/act", data=json_numpy.dumps(payload))
@@ -101,6 +103,14 @@ class PolicyClient:
         except (json.JSONDecodeError, ValueError) as exc:
             raise PolicyServerError(response.status_code, f"reply is not JSON ({exc}): {response.text[:200]!r}",
                                     url) from None
+
+
+def _rgb(image: Any, name: str) -> np.ndarray:
+    image = np.asarray(image)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[-1] != 3:
+        raise ValueError(f"{name} must be a uint8 H x W x 3 RGB array, got dtype {image.dtype} and shape "
+                         f"{image.shape}")
+    return np.ascontiguousarray(image)
 
 
 def _error_text(response: requests.Response) -> str:

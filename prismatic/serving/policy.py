@@ -52,6 +52,20 @@ def check_image(image: Any, max_side: int | None = None) -> np.ndarray:
     return image
 
 
+def check_proprio(proprio: Any, dim: int) -> np.ndarray:
+    """The robot state as a float ``(dim,)`` array, or a ``ValueError`` that says what was expected."""
+    try:
+        state = np.asarray(proprio, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"proprio must be {dim} numbers (the raw robot state), got {type(proprio).__name__}") from None
+    if state.shape != (dim,):
+        raise ValueError(f"proprio must have shape ({dim},) (the raw robot state this model was trained with), got "
+                         f"shape {tuple(state.shape)}")
+    if not np.isfinite(state).all():
+        raise ValueError("proprio has NaN or infinite values; send the measured robot state")
+    return state
+
+
 def model_precision(model: torch.nn.Module) -> str:
     """``int4`` / ``int8`` for bitsandbytes-quantized models, else the LLM weights' dtype (``bf16``, ``fp32``...)."""
     kinds = {type(m).__name__ for m in model.modules()}
@@ -68,6 +82,8 @@ class _Request:
     image: np.ndarray
     instruction: str
     unnorm_key: str
+    image_wrist: np.ndarray | None = None
+    proprio: np.ndarray | None = None
     future: Future = field(default_factory=Future)
 
 
@@ -127,8 +143,46 @@ class Policy:
         """Actions per query (K); an ``/act`` reply is ``[K, D]`` when K > 1, ``(D,)`` as the release's otherwise."""
         return int(getattr(self.model.config, "action_chunk", 1))
 
+    @property
+    def num_images(self) -> int:
+        return int(getattr(self.model.config, "num_images_in_input", 1) or 1)
+
+    @property
+    def proprio_dim(self) -> int:
+        return int(getattr(self.model.config, "proprio_dim", 0) or 0)
+
+    @property
+    def inputs(self) -> dict[str, str]:
+        """The ``/act`` fields this model needs, with what each must be."""
+        fields = {"image": "uint8 H x W x 3 (the primary, third-person camera)", "instruction": "str"}
+        if self.num_images > 1:
+            fields["image_wrist"] = "uint8 H x W x 3 (the wrist camera)"
+        if self.proprio_dim:
+            fields["proprio"] = f"{self.proprio_dim} floats (the raw robot state; normalized by the server)"
+        return fields
+
+    def check_inputs(self, image_wrist: Any = None, proprio: Any = None) -> tuple[np.ndarray | None,
+                                                                                   np.ndarray | None]:
+        """The wrist image and state this model takes (validated), or a ``ValueError`` naming what is wrong."""
+        if self.num_images > 1:
+            if image_wrist is None:
+                raise ValueError("this model sees a wrist camera too: send image_wrist (uint8 H x W x 3)")
+            image_wrist = check_image(image_wrist)
+        elif image_wrist is not None:
+            raise ValueError("this model takes no wrist camera (num_images_in_input=1); drop image_wrist")
+        if self.proprio_dim:
+            if proprio is None:
+                raise ValueError(f"this model needs the robot state: send proprio ({self.proprio_dim} floats)")
+            proprio = check_proprio(proprio, self.proprio_dim)
+        elif proprio is not None:
+            raise ValueError("this model takes no robot state (proprio_dim=0); drop proprio")
+        return image_wrist, proprio
+
     def metadata(self) -> dict[str, Any]:
         return {
+            "inputs": self.inputs,
+            "num_images_in_input": self.num_images,
+            "proprio_dim": self.proprio_dim,
             "model": self.name,
             "unnorm_keys": self.unnorm_keys,
             "action_dim": self.action_dims,
@@ -142,19 +196,31 @@ class Policy:
 
     # === Direct (synchronous) prediction ===
     def predict(
-        self, images: Sequence[np.ndarray], instructions: Sequence[str], unnorm_key: str | None = None
+        self, images: Sequence[np.ndarray], instructions: Sequence[str], unnorm_key: str | None = None,
+        wrist_images: Sequence[np.ndarray] | None = None, proprios: Sequence[np.ndarray] | None = None,
     ) -> np.ndarray:
         """Actions ``[B, action_dim]`` (``[B, K, action_dim]`` for a chunked model) for a batch, in the calling
-        thread (serialized with the worker)."""
+        thread (serialized with the worker). ``wrist_images`` / ``proprios``: one per image, when the model takes
+        them (:attr:`inputs`)."""
         if len(images) != len(instructions) or not images:
             raise ValueError(f"need as many images as instructions (at least one), got {len(images)} and "
                              f"{len(instructions)}")
         key = self.resolve_unnorm_key(unnorm_key)
-        frames = [self._prepare(check_image(img)) for img in images]
+        wrists = list(wrist_images) if wrist_images is not None else [None] * len(images)
+        states = list(proprios) if proprios is not None else [None] * len(images)
+        if len(wrists) != len(images) or len(states) != len(images):
+            raise ValueError(f"need one wrist image and one proprio per image ({len(images)}), got {len(wrists)} "
+                             f"and {len(states)}")
+        extras = [self.check_inputs(w, s) for w, s in zip(wrists, states)]
+        frames: list[Any] = [self._prepare(check_image(img)) for img in images]
+        if self.num_images > 1:
+            frames = [[frame, self._prepare(wrist)] for frame, (wrist, _) in zip(frames, extras)]
+        state = np.stack([s for _, s in extras]) if self.proprio_dim else None
         prompts = [vla_prompt(text) for text in instructions]
         with self._model_lock:
             inputs = self.processor(prompts, frames).to(self.device)
-            actions = self.model.predict_action(**inputs, unnorm_key=key)
+            kwargs = {"proprio": state} if state is not None else {}
+            actions = self.model.predict_action(**inputs, unnorm_key=key, **kwargs)
         shape = (self.action_chunk, -1) if self.action_chunk > 1 else (-1,)
         return np.asarray(actions, dtype=np.float64).reshape(len(images), *shape)
 
@@ -162,20 +228,25 @@ class Policy:
         """One prediction on a gray frame through the worker, so the first real request doesn't pay for lazy
         initialization (kernel selection, CUDA context, the worker's thread pool); returns its seconds."""
         start = time.perf_counter()
-        self.act(np.full((224, 224, 3), 128, np.uint8), "warm up", self.unnorm_keys[0], timeout=timeout)
+        gray = np.full((224, 224, 3), 128, np.uint8)
+        self.act(gray, "warm up", self.unnorm_keys[0], timeout=timeout,
+                 image_wrist=gray if self.num_images > 1 else None,
+                 proprio=np.zeros(self.proprio_dim) if self.proprio_dim else None)
         return time.perf_counter() - start
 
     def _prepare(self, image: np.ndarray) -> np.ndarray:
         return center_crop(image, self.crop_area) if self.center_crop else image
 
     # === Queued (micro-batched) prediction ===
-    def submit(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None) -> Future:
+    def submit(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None,
+               image_wrist: np.ndarray | None = None, proprio: Any = None) -> Future:
         """Queue one observation; the future resolves to its action ``(action_dim,)``. Validates first."""
         if self._closed:
             raise RuntimeError("policy is closed")
         if not isinstance(instruction, str):
             raise ValueError(f"instruction must be a string, got {type(instruction).__name__}")
-        request = _Request(check_image(image), instruction, self.resolve_unnorm_key(unnorm_key))
+        wrist, state = self.check_inputs(image_wrist, proprio)
+        request = _Request(check_image(image), instruction, self.resolve_unnorm_key(unnorm_key), wrist, state)
         self._ensure_worker()
         try:
             self._queue.put_nowait(request)
@@ -184,9 +255,9 @@ class Policy:
         return request.future
 
     def act(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None,
-            timeout: float | None = None) -> np.ndarray:
+            timeout: float | None = None, image_wrist: np.ndarray | None = None, proprio: Any = None) -> np.ndarray:
         """The action for one observation (thread-safe; may share a batch with concurrent callers)."""
-        return self.submit(image, instruction, unnorm_key).result(timeout=timeout)
+        return self.submit(image, instruction, unnorm_key, image_wrist, proprio).result(timeout=timeout)
 
     def close(self, timeout: float = 5.0) -> None:
         """Stop the worker after the requests already queued; anything left after it stops is cancelled."""
@@ -237,7 +308,8 @@ class Policy:
     def _serve_group(self, group: list[_Request]) -> None:
         start = time.perf_counter()
         try:
-            actions = self.predict([r.image for r in group], [r.instruction for r in group], group[0].unnorm_key)
+            actions = self.predict([r.image for r in group], [r.instruction for r in group], group[0].unnorm_key,
+                                   [r.image_wrist for r in group], [r.proprio for r in group])
             logger.debug("batch of %d in %.3f s", len(group), time.perf_counter() - start)
         except Exception as exc:  # noqa: BLE001 - every failure goes back to its caller
             if len(group) == 1:

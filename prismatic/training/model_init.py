@@ -67,20 +67,30 @@ def starting_config(vla: VLAConfig, pretrained_checkpoint: Path | None, tokenize
     """Config and processor of the starting model (cheap: no weights)."""
     if pretrained_checkpoint is not None:
         path = check_checkpoint_dir(pretrained_checkpoint)
-        return OpenVLAConfig.from_pretrained(path, **head_fields(vla)), PrismaticProcessor.from_pretrained(path)
+        config, processor = OpenVLAConfig.from_pretrained(path, **vla_fields(vla)), PrismaticProcessor.from_pretrained(path)
+        processor.image_processor.num_images_in_input = config.num_images_in_input
+        return config, processor
     model_cfg = ModelConfig.named(vla.base_vlm)
     tokenizer = build_tokenizer(model_cfg, tokenizer_path)
-    config = vla_config(model_cfg, norm_stats={}, tokenizer=tokenizer, **head_fields(vla))
+    config = vla_config(model_cfg, norm_stats={}, tokenizer=tokenizer, **vla_fields(vla))
     return config, build_processor(config, tokenizer)
 
 
-def head_fields(vla: VLAConfig) -> dict[str, Any]:
-    """The experiment's action head, as config fields (a released checkpoint gets a new head this way)."""
+def vla_fields(vla: VLAConfig) -> dict[str, Any]:
+    """The experiment's action head and inputs, as model config fields (a released checkpoint gets a new head,
+    a wrist view or a state input this way; the new modules start from random weights)."""
     check_head(vla.action_head)
     if vla.action_chunk < 1:
         raise ValueError(f"action_chunk must be >= 1, got {vla.action_chunk}")
+    views = tuple(vla.camera_views)
+    if not views or views[0] != "primary" or len(set(views)) != len(views):
+        raise ValueError(f"camera_views must start with 'primary' and name distinct cameras (primary, secondary, "
+                         f"wrist), got {list(views)} (e.g. --vla.camera_views '[primary, wrist]')")
+    if vla.proprio_dim < 0:
+        raise ValueError(f"proprio_dim must be >= 0, got {vla.proprio_dim}")
     return {"action_head": vla.action_head, "action_chunk": vla.action_chunk,
-            "action_dim": vla.action_dim if vla.action_head in PARALLEL_HEADS else None}
+            "action_dim": vla.action_dim if vla.action_head in PARALLEL_HEADS else None,
+            "num_images_in_input": len(views), "proprio_dim": vla.proprio_dim}
 
 
 def starting_weights(vla: VLAConfig, pretrained_checkpoint: Path | None, config: OpenVLAConfig,
@@ -88,7 +98,7 @@ def starting_weights(vla: VLAConfig, pretrained_checkpoint: Path | None, config:
     """The real starting model on the CPU (rank 0 only)."""
     if pretrained_checkpoint is not None:
         model, _ = load_checkpoint(pretrained_checkpoint, dtype=parse_dtype(vla.load_dtype) or "auto",
-                                   **head_fields(vla))
+                                   **vla_fields(vla))
         return model
     model = build_vla(config)
     sources = {k: v for k, v in (pretrained or {}).items() if v}

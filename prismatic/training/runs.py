@@ -16,7 +16,7 @@ from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
 from prismatic.models.materialize import build_vla
 from prismatic.training.checkpointing import CheckpointManager, safe_load
 from prismatic.training.model_init import (
-    head_fields,
+    vla_fields,
     parse_dtype,
     reset_nonpersistent_buffers,
     starting_config,
@@ -71,7 +71,7 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     if state["trainable_only"]:
         if pretrained is None:
             raise ValueError(f"{checkpoint} holds only trainable weights but the run names no pretrained_checkpoint")
-        model, _ = load_checkpoint(pretrained, dtype=out_dtype, **head_fields(vla))
+        model, _ = load_checkpoint(pretrained, dtype=out_dtype, **vla_fields(vla))
         model = with_stage(model, vla, out_dtype)
     else:
         model = with_stage(build_vla(config, device="meta"), vla, out_dtype)

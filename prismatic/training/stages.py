@@ -30,11 +30,19 @@ def _last_layer_params(model: nn.Module) -> list[nn.Parameter]:
             *lm.get_output_embeddings().parameters()]
 
 
+#: Modules of OpenVLA-OFT-style models that a released checkpoint lacks: new, so every stage trains them in full.
+NEW_MODULES = ("action_head", "proprio_projector")
+
+
+def new_modules(model: nn.Module) -> list[str]:
+    return [name for name in NEW_MODULES if hasattr(model, name)]
+
+
 def linear_module_names(model: nn.Module) -> list[str]:
-    """Every ``nn.Linear`` of the VLM, by full name (peft's ``all-linear`` would skip the LM head); an action head
-    is left out: it is new, so it trains in full."""
+    """Every ``nn.Linear`` of the VLM, by full name (peft's ``all-linear`` would skip the LM head); the
+    :data:`NEW_MODULES` are left out: they train in full."""
     return [name for name, module in model.named_modules()
-            if isinstance(module, nn.Linear) and not name.startswith("action_head")]
+            if isinstance(module, nn.Linear) and not name.startswith(NEW_MODULES)]
 
 
 def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) -> nn.Module:
@@ -48,7 +56,7 @@ def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) ->
         peft_cfg = LoraConfig(
             r=lora.rank, lora_alpha=lora.alpha if lora.alpha is not None else min(lora.rank, 16),
             lora_dropout=lora.dropout, target_modules=linear_module_names(model), init_lora_weights=lora.init,
-            modules_to_save=["action_head"] if hasattr(model, "action_head") else None,
+            modules_to_save=new_modules(model) or None,
         )
         return get_peft_model(model, peft_cfg)
 
@@ -61,6 +69,7 @@ def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) ->
         trainable = _last_layer_params(model)
     else:  # sandwich
         trainable = [*model.vision_backbone.parameters(), *model.projector.parameters(), *_last_layer_params(model)]
+    trainable += [p for name in new_modules(model) for p in getattr(model, name).parameters()]
     keep = {id(p) for p in trainable}
     for p in model.parameters():
         p.requires_grad_(id(p) in keep)

@@ -92,7 +92,7 @@ def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, mic
     per_rank = (supervised / world_size).float()
     for i, batch in enumerate(micro_batches):
         with strategy.no_gradient_sync(model, enabled=i < len(micro_batches) - 1):
-            extra = {"actions": batch["actions"].to(device)} if "actions" in batch else {}
+            extra = {k: batch[k].to(device) for k in ("actions", "proprio") if k in batch}
             out = model(input_ids=batch["input_ids"].to(device), attention_mask=batch["attention_mask"].to(device),
                         pixel_values=batch["pixel_values"].to(device), labels=batch["labels"].to(device),
                         num_items_in_batch=per_rank, **extra)
@@ -107,6 +107,18 @@ def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, mic
     return grad_norm.full_tensor() if hasattr(grad_norm, "full_tensor") else grad_norm
 
 
+def check_proprio_dim(statistics: dict[str, Any], proprio_dim: int) -> None:
+    """Every dataset of the mixture has the ``proprio_dim``-D state the model's state token expects."""
+    if not proprio_dim:
+        return
+    dims = {name: len(s.get("proprio", {}).get("mean", ())) for name, s in statistics.items()}
+    wrong = {name: d for name, d in dims.items() if d != proprio_dim}
+    if wrong:
+        raise ValueError(f"--vla.proprio_dim {proprio_dim}, but these datasets' proprio has other sizes: {wrong}; "
+                         f"set --vla.proprio_dim to theirs (or 0 for no state input), or fix the datasets' "
+                         f"state_obs_keys")
+
+
 def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, processor: Any, image_size: int,
                   ctx: DistributedContext) -> RLDSDataset:
     """This rank's data stream. Rank 0 goes first, so on a cache miss only it computes the statistics; the other
@@ -118,7 +130,9 @@ def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, proce
         return RLDSDataset(
             cfg.data_root_dir, vla.data_mix,
             RLDSBatchTransform(action_tokenizer, processor.tokenizer, processor.image_processor.transform,
-                               placeholder_id=placeholder),
+                               image_keys=[f"image_{v}" for v in vla.camera_views], placeholder_id=placeholder,
+                               use_proprio=vla.proprio_dim > 0),
+            camera_views=tuple(vla.camera_views),
             future_action_window_size=vla.action_chunk - 1,
             resize_resolution=(image_size, image_size), shuffle_buffer_size=vla.shuffle_buffer_size, train=True,
             image_aug=vla.image_aug, seed=cfg.seed, dataset_modules=cfg.dataset_modules,
@@ -178,6 +192,7 @@ def train(cfg: TrainConfig) -> Path:
             ctx.device, ctx.is_main, pretrained)
     vla_model = model.get_base_model() if hasattr(model, "get_base_model") else model
     dataset = build_dataset(cfg, vla, vla_model.action_tokenizer, processor, vla_model.config.image_sizes[0], ctx)
+    check_proprio_dim(dataset.dataset_statistics, vla.proprio_dim)
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         save_run_config(run_dir, cfg)

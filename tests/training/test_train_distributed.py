@@ -242,3 +242,27 @@ def test_the_l1_head_on_chunks_resumes_exactly_on_two_ranks(mix) -> None:
     assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
     assert all("bridge_orig/l1_loss" in r or "fractal20220817_data/l1_loss" in r for r in b)
     np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_tokens_parallel_with_two_views_and_the_state_resumes_exactly_on_two_ranks(mix, rng) -> None:
+    """The tokens-parallel head with a second camera (Bridge's image_1; Fractal has none, so its view is blank) and
+    the 8-D state on the mixture, accumulation 2: 3 steps + resume == 6 straight, and the export acts on both."""
+    data, root = mix
+    extra = ["--vla.action_head", "tokens-parallel", "--vla.action_chunk", "2", "--vla.camera_views",
+             "[primary, secondary]", "--vla.proprio_dim", "8", "--dataset_modules", f"[{root / 'killer.py'}]"]
+    ok(torchrun(data, root / "runs", "inputs-straight", "--vla.max_steps", "6", *extra))
+    ok(torchrun(data, root / "runs", "inputs-resumed", "--vla.max_steps", "3", *extra))
+    ok(torchrun(data, root / "runs", "inputs-resumed", "--vla.max_steps", "6", "--resume", "true", *extra))
+    a, b = metrics(root / "runs" / "inputs-straight"), metrics(root / "runs" / "inputs-resumed")
+    assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
+    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.vla.prompting import vla_prompt
+
+    model, processor = load_checkpoint(root / "runs" / "inputs-straight" / "hf", dtype=torch.float32)
+    assert model.config.num_images_in_input == 2 and model.config.proprio_dim == 8
+    views = [rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(2)]
+    action = model.predict_action(**processor(vla_prompt("pick"), views), proprio=np.zeros(8),
+                                  unnorm_key="bridge_orig")
+    assert action.shape == (2, 7) and np.isfinite(action).all()

@@ -55,8 +55,11 @@ class RLDSBatchTransform:
     ``input_ids = tokenizer(prompt_fn(instruction)).input_ids + [space_id] + action_ids + [eos_id]`` with
     ``space_id = tokenizer.convert_tokens_to_ids("▁")`` (ARCHITECTURE.md's contract); ``labels`` copies it with
     every position but the action tokens and EOS set to -100 (with ``predict_stop_token=False`` EOS is ignored
-    too). ``pixel_values = image_transform(PIL image of the current primary frame)``. The action ids are those of
-    the current step and, when the pipeline has a future action window, the following steps, flattened.
+    too). ``pixel_values = image_transform(PIL image of the current primary frame)``; with several ``image_keys``
+    (``("image_primary", "image_wrist")``) the views' transforms are stacked along channels in that order, the
+    layout the model's ``num_images_in_input`` expects. With ``use_proprio`` the current step's normalized
+    ``proprio`` (float32 ``[P]``) is returned too. The action ids are those of the current step and, when the
+    pipeline has a future action window, the following steps, flattened.
     With ``placeholder_id`` (the parallel action heads) the action positions hold that id instead, EOS is dropped,
     and ``actions`` holds the normalized targets (flattened ``K x D``).
     """
@@ -68,15 +71,17 @@ class RLDSBatchTransform:
         image_transform: Callable[[Image.Image], Any],
         prompt_fn: Callable[[str], str] = vla_prompt,
         predict_stop_token: bool = True,
-        image_key: str = "image_primary",
+        image_keys: Sequence[str] = ("image_primary",),
         placeholder_id: int | None = None,
+        use_proprio: bool = False,
     ) -> None:
         self.action_tokenizer = action_tokenizer
         self.base_tokenizer = base_tokenizer
         self.image_transform = image_transform
         self.prompt_fn = prompt_fn
         self.predict_stop_token = predict_stop_token
-        self.image_key = image_key
+        self.image_keys = tuple(image_keys)
+        self.use_proprio = use_proprio
         #: parallel action heads: the action positions hold this id (the pad id) and EOS is not predicted
         self.placeholder_id = placeholder_id
         self.space_id = int(base_tokenizer.convert_tokens_to_ids("▁"))
@@ -95,17 +100,23 @@ class RLDSBatchTransform:
         return ids
 
     def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:
-        frames = np.asarray(sample["observation"][self.image_key])
-        frame = frames[-1] if frames.ndim == 4 else frames  # the current step is the last of the history window
-        window = frames.shape[0] if frames.ndim == 4 else 1
+        obs = sample["observation"]
+        views = [np.asarray(obs[k]) for k in self.image_keys]
+        # the current step is the last of the history window
+        window = views[0].shape[0] if views[0].ndim == 4 else 1
+        views = [v[-1] if v.ndim == 4 else v for v in views]
         action = np.asarray(sample["action"], dtype=np.float32)
         if action.ndim == 2:
             action = action[window - 1 :]
         action_ids = self.action_tokenizer.encode(action).reshape(-1).tolist()
 
         prompt_ids = self.prompt_ids(_to_str(sample["language_instruction"]))
-        out: dict[str, Any] = {"pixel_values": self.image_transform(Image.fromarray(frame)),
+        pixels = [self.image_transform(Image.fromarray(v)) for v in views]
+        out: dict[str, Any] = {"pixel_values": pixels[0] if len(pixels) == 1 else torch.cat(pixels, dim=0),
                                "dataset_name": _to_str(sample["dataset_name"])}
+        if self.use_proprio:
+            proprio = np.asarray(obs["proprio"], dtype=np.float32)
+            out["proprio"] = torch.from_numpy(proprio[-1] if proprio.ndim == 2 else proprio)
         if self.placeholder_id is not None:
             # One placeholder per action element; labels carry the action ids there, ``actions`` the targets.
             input_ids = prompt_ids + [self.space_id] + [self.placeholder_id] * len(action_ids)
@@ -183,8 +194,9 @@ class PaddedCollatorForActionPrediction:
             "labels": lab_b,
             "dataset_names": [str(inst.get("dataset_name", "")) for inst in instances],
         }
-        if "actions" in instances[0]:
-            batch["actions"] = torch.stack([torch.as_tensor(inst["actions"], dtype=torch.float32) for inst in instances])
+        for key in ("actions", "proprio"):
+            if key in instances[0]:
+                batch[key] = torch.stack([torch.as_tensor(inst[key], dtype=torch.float32) for inst in instances])
         return batch
 
 

@@ -98,6 +98,27 @@ def test_rlds_dataset_in_a_dataloader(tiny_data_dir: Path, tiny_tokenizer: Any, 
     assert dataset.samples_yielded == 12
 
 
+def test_two_views_and_the_state_reach_the_batch(tiny_data_dir: Path, tiny_tokenizer: Any,
+                                                 simple_image_transform: Any) -> None:
+    """``image_keys`` stacks the views along channels (primary first); ``use_proprio`` adds the normalized state."""
+    transform = RLDSBatchTransform(ActionTokenizer(tiny_tokenizer.vocab_size), tiny_tokenizer, simple_image_transform,
+                                   image_keys=("image_primary", "image_secondary"), use_proprio=True)
+    dataset = RLDSDataset(tiny_data_dir, "bridge_orig", None, resize_resolution=(32, 32), shuffle_buffer_size=20,
+                          camera_views=("primary", "secondary"), **FAST)
+    raw = next(iter(dataset))
+    out = transform(raw)
+    assert out["pixel_values"].shape == (6, 32, 32)
+    torch.testing.assert_close(out["pixel_values"][:3], simple_image_transform(raw["observation"]["image_primary"][-1]))
+    # the tiny Bridge writes image_1 as the mirrored scene: the second view is the first one flipped
+    torch.testing.assert_close(out["pixel_values"][3:], out["pixel_values"][:3].flip(-1))
+    proprio = raw["observation"]["proprio"][-1]
+    assert out["proprio"].shape == (8,) and np.abs(proprio).max() <= 1.0  # bounds_q99-normalized
+    np.testing.assert_array_equal(out["proprio"].numpy(), proprio)
+    collator = PaddedCollatorForActionPrediction(tiny_tokenizer.model_max_length, tiny_tokenizer.pad_token_id)
+    batch = collator([out, out])
+    assert batch["pixel_values"].shape == (2, 6, 32, 32) and batch["proprio"].shape == (2, 8)
+
+
 def test_resume_gives_the_same_samples_as_an_uninterrupted_stream(mix_data_dir: Path) -> None:
     kwargs = dict(
         data_root_dir=mix_data_dir,
