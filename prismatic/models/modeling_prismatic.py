@@ -11,6 +11,8 @@ else is in the batch.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,15 +21,16 @@ import torch
 import torch.nn as nn
 from transformers import AutoModelForCausalLM, GenerationMixin, PreTrainedModel
 from transformers import initialization as init
-from transformers.cache_utils import Cache, StaticCache
+from transformers.cache_utils import Cache
 from transformers.modeling_outputs import ModelOutput
 
 from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_action_head, parallel_attention_mask
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
+from prismatic.models.decoding import DEFAULT_MAX_PROMPT_TOKENS, CompiledDecoder, align_prompts, greedy_tokens
 from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.projectors import ProprioProjector, build_projector
 from prismatic.vla.action_tokenizer import ActionTokenizer
-from prismatic.vla.normalization import normalize, resolve_unnorm_key, unnormalize_actions
+from prismatic.vla.normalization import normalize_proprio, resolve_unnorm_key, unnormalize_actions
 
 IGNORE_INDEX = -100
 
@@ -158,8 +161,22 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         self.check_pixel_values(pixel_values)
         batch, n = pixel_values.shape[0], self.num_images
         views = pixel_values.reshape(batch * n, pixel_values.shape[1] // n, *pixel_values.shape[2:])
-        patches = self.vision_backbone(views)
-        return self.projector(patches.reshape(batch, n * patches.shape[1], patches.shape[2]))
+        runner = self.__dict__.get("_vision_runner")
+        patches = (self.vision_backbone if runner is None else runner)(views)
+        patches = patches.reshape(batch, n * patches.shape[1], patches.shape[2])
+        # bf16 towers may feed an fp32 projector (and int8 projectors keep float biases)
+        dtype = next(p.dtype for p in self.projector.parameters() if p.is_floating_point())
+        return self.projector(patches.to(dtype))
+
+    @contextmanager
+    def vision_runner(self, runner: Callable[[torch.Tensor], torch.Tensor] | None) -> Iterator[None]:
+        """Run the vision backbone through ``runner`` (e.g. its compiled version) inside the block."""
+        previous = self.__dict__.get("_vision_runner")
+        object.__setattr__(self, "_vision_runner", runner)  # a plain attribute: not a submodule, not in state_dict
+        try:
+            yield
+        finally:
+            object.__setattr__(self, "_vision_runner", previous)
 
     def embed_observation(self, pixel_values: torch.Tensor, proprio: torch.Tensor | None = None) -> torch.Tensor:
         """The block spliced in after BOS, ``[B, num_patches, H]``: projected patches, then the state token."""
@@ -376,27 +393,10 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         return unnormalize_actions(normalized, self.get_action_stats(unnorm_key))
 
     # === Inference ===
-    def _left_align(
-        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor | None
-    ) -> tuple[torch.LongTensor, torch.Tensor]:
-        """Rows as lists of real tokens, each ending in the "▁" token (SPEC §1), re-packed with left padding.
-
-        The release appends 29871 to ``input_ids`` but forgets the mask; here both grow together, and rows of a
-        batch may have any padding on input.
-        """
-        if attention_mask is None:
-            attention_mask = torch.ones_like(input_ids)
-        space = self.config.space_token_id
-        rows = [ids[m.bool()].tolist() for ids, m in zip(input_ids, attention_mask)]
-        rows = [r if r and r[-1] == space else r + [space] for r in rows]
-        width = max(len(r) for r in rows)
+    def _left_align(self, input_ids: torch.LongTensor, attention_mask: torch.Tensor | None
+                    ) -> tuple[torch.LongTensor, torch.Tensor]:
         pad = self.config.pad_token_id if self.config.pad_token_id is not None else 0
-        ids = torch.full((len(rows), width), pad, dtype=torch.long)
-        mask = torch.zeros((len(rows), width), dtype=torch.long)
-        for b, r in enumerate(rows):
-            ids[b, width - len(r):] = torch.tensor(r, dtype=torch.long)
-            mask[b, width - len(r):] = 1
-        return ids.to(input_ids.device), mask.to(input_ids.device)
+        return align_prompts(input_ids, attention_mask, self.config.space_token_id, pad)
 
     @torch.inference_mode()
     def greedy_action_tokens(
@@ -412,25 +412,15 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         stopping criteria, input re-preparation); the ids are the same. ``static_cache`` preallocates the KV cache
         for the whole sequence (fixed shapes, the precondition for compiling the decoder step).
         """
-        cache = None
-        if static_cache:
-            total = input_ids.shape[1] + self.num_patches + n_tokens
-            cache = StaticCache(config=self.config.text_config, max_cache_len=total)
-        out = self(input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, use_cache=True,
-                   cache=cache, logits_to_keep=1, proprio=proprio)
-        cache, mask = out.cache, out.attention_mask
-        next_tok = out.logits[:, -1].argmax(dim=-1)
-        tokens = [next_tok]
-        ones = torch.ones(mask.shape[0], 1, dtype=mask.dtype, device=mask.device)
-        for _ in range(n_tokens - 1):
-            mask = torch.cat([mask, ones], dim=1)
-            position_ids = mask.long().sum(dim=1, keepdim=True) - 1
-            step = self.language_model(input_ids=next_tok[:, None], attention_mask=mask, position_ids=position_ids,
-                                        cache=cache, use_cache=True)
-            cache = step.cache
-            next_tok = step.logits[:, -1].argmax(dim=-1)
-            tokens.append(next_tok)
-        return torch.stack(tokens, dim=1)
+        return greedy_tokens(self, input_ids, attention_mask, pixel_values, n_tokens, static_cache, proprio)
+
+    def compiled_decoder(self, max_prompt_tokens: int = DEFAULT_MAX_PROMPT_TOKENS) -> CompiledDecoder:
+        """The model's compiled vision backbone and decode step (built on first use, then kept)."""
+        decoder = self.__dict__.get("_compiled_decoder")
+        if decoder is None or decoder.max_prompt_tokens != max_prompt_tokens:
+            decoder = CompiledDecoder(self, max_prompt_tokens)
+            object.__setattr__(self, "_compiled_decoder", decoder)  # not a submodule: the state dict is unchanged
+        return decoder
 
     @torch.inference_mode()
     def generate_action_tokens(
@@ -456,6 +446,7 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         use_generate: bool = False,
         static_cache: bool = False,
         proprio: np.ndarray | torch.Tensor | None = None,
+        compile: bool = False,
         **generate_kwargs: Any,
     ) -> np.ndarray:
         """Greedy action prediction, un-normalized with the statistics of ``unnorm_key`` (SPEC §4).
@@ -467,6 +458,8 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         one forward pass and ignore it. A model with several camera views takes them stacked in ``pixel_values``
         (``processor(prompt, [primary, wrist])``); one with ``proprio_dim`` takes the raw robot state ``proprio``
         (``(P,)`` or ``(B, P)``), normalized here with the ``proprio`` statistics of ``unnorm_key``.
+        ``compile=True`` runs the vision backbone and the decode step compiled on a static cache
+        (:mod:`prismatic.models.decoding`; the first call per batch size compiles, the ids are the eager ones).
         """
         if input_ids is None or pixel_values is None:
             raise ValueError("predict_action needs input_ids and pixel_values (use the model's PrismaticProcessor)")
@@ -480,17 +473,22 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         state = self.normalized_proprio(proprio, key, ids.shape[0])
         if state is not None:
             generate_kwargs["proprio"] = state
+        decoder = self.compiled_decoder() if compile else None
         if self.parallel:
-            normalized = self.parallel_actions(ids, mask, pixel_values, proprio=state)
+            with self.vision_runner(decoder.vision) if decoder else nullcontext():
+                normalized = self.parallel_actions(ids, mask, pixel_values, proprio=state)
             actions = unnormalize_actions(normalized, self.get_action_stats(key))
         else:
             sampling = {k: v for k, v in generate_kwargs.items()
                         if not (k == "do_sample" and v is False) and k != "proprio"}
             if use_generate or sampling:
-                if static_cache:
-                    raise ValueError("static_cache=True is the greedy decoder's; drop use_generate and sampling "
-                                     "options, or static_cache")
+                if static_cache or compile:
+                    raise ValueError("static_cache=True and compile=True are the greedy decoder's; drop "
+                                     "use_generate and sampling options, or those")
                 tokens = self.generate_action_tokens(ids, mask, pixel_values, chunk * action_dim, **generate_kwargs)
+            elif decoder is not None:
+                with self.vision_runner(decoder.vision):
+                    tokens = decoder.tokens(ids, mask, pixel_values, chunk * action_dim, proprio=state)
             else:
                 tokens = self.greedy_action_tokens(ids, mask, pixel_values, chunk * action_dim,
                                                    static_cache=static_cache, proprio=state)
@@ -502,24 +500,8 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
     def normalized_proprio(self, proprio: np.ndarray | torch.Tensor | None, unnorm_key: str, batch: int
                            ) -> torch.Tensor | None:
         """The raw state ``(P,)`` / ``(B, P)`` normalized with the dataset's ``proprio`` statistics, ``[B, P]``."""
-        dim = self.config.proprio_dim
-        if not dim:
-            if proprio is not None:
-                raise ValueError("this model takes no proprio input (its config has proprio_dim=0); drop proprio")
-            return None
-        if proprio is None:
-            raise ValueError(f"this model needs proprio: the robot state, {dim} values per observation")
-        state = np.asarray(proprio.detach().cpu() if isinstance(proprio, torch.Tensor) else proprio, np.float64)
-        state = state.reshape(1, -1) if state.ndim == 1 else state
-        if state.shape != (batch, dim):
-            raise ValueError(f"proprio must have shape ({dim},) or ({batch}, {dim}) for {batch} prompt(s), "
-                             f"got {tuple(np.shape(proprio))}")
-        stats = self.norm_stats[unnorm_key].get("proprio")
-        if stats is None or len(stats.get("q01", ())) != dim:
-            raise ValueError(f"the statistics of {unnorm_key!r} have no {dim}-D proprio entry; this model needs them "
-                             f"to normalize the state (train with the dataset's proprio)")
-        normalized = normalize(state, {k: v for k, v in stats.items() if k != "mask"})
-        return torch.as_tensor(normalized, dtype=torch.float32, device=self.device)
+        state = normalize_proprio(proprio, self.norm_stats[unnorm_key], unnorm_key, self.config.proprio_dim, batch)
+        return None if state is None else torch.as_tensor(state, dtype=torch.float32, device=self.device)
 
     @torch.inference_mode()
     def parallel_actions(self, ids: torch.LongTensor, mask: torch.Tensor, pixel_values: torch.FloatTensor,

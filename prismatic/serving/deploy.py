@@ -4,7 +4,8 @@
 :func:`build_app`. The server answers ``POST /act`` (SPEC §6), ``GET /health`` and ``GET /metadata``.
 
     python vla_scripts/deploy.py --openvla_path DIR [--host 127.0.0.1] [--port 8000] [--api_key K]
-                                 [--load_in_8bit | --load_in_4bit] [--center_crop]
+                                 [--load_in_8bit | --load_in_4bit] [--dtype bf16] [--vision_dtype bf16]
+                                 [--compile] [--center_crop]
 
 ``DIR`` is a checkpoint in the released layout (SPEC §4), or a hub id (``openvla/openvla-7b``: the local cache
 first, ``HF_HUB_OFFLINE=1`` honoured). The server binds loopback unless ``--host`` says
@@ -43,6 +44,8 @@ class DeployConfig:
     load_in_8bit: bool = False                          # Quantize to 8 bits (bitsandbytes LLM.int8) while loading
     load_in_4bit: bool = False                          # Quantize to 4 bits (bitsandbytes NF4) while loading
     dtype: str = "auto"                                 # auto (bf16 on CUDA, fp32 on CPU) | bf16 | fp16 | fp32
+    vision_dtype: str = "same"                          # same | bf16 | fp16 | fp32: the towers + projector's own
+    compile: bool = False                               # Compiled towers + decode step (warmed up before serving)
     device: str = "auto"                                # auto (cuda if available) | cpu | cuda | cuda:N
     threads: int = 0                                    # torch CPU threads (0: torch's default, one per core)
 
@@ -75,6 +78,13 @@ def resolve_dtype(name: str, device: str) -> Any:
     return dtypes[name]
 
 
+def torch_dtype_name(model: Any) -> str:
+    from prismatic.models.precision import part_precisions
+
+    parts = part_precisions(model)
+    return "bf16" if "bf16" in parts.values() else parts["llm"]
+
+
 def load_policy(cfg: DeployConfig) -> Any:
     """Load the checkpoint (optionally quantized) and wrap it in a thread-safe :class:`Policy`."""
     from prismatic.models.checkpoint import load_checkpoint
@@ -92,8 +102,19 @@ def load_policy(cfg: DeployConfig) -> Any:
     model, processor = load_checkpoint(
         cfg.openvla_path, dtype=dtype, device=device, load_in_8bit=cfg.load_in_8bit, load_in_4bit=cfg.load_in_4bit
     )
+    if cfg.vision_dtype != "same":
+        if cfg.load_in_8bit or cfg.load_in_4bit:
+            raise ValueError("--vision_dtype applies to unquantized models; drop it or --load_in_8bit/4bit")
+        from prismatic.models.precision import set_precision
+
+        set_precision(model, vision=cfg.vision_dtype)
+    if device == "cpu" and torch_dtype_name(model) == "bf16":
+        from prismatic.models.precision import cpu_bf16_report
+
+        fast, line = cpu_bf16_report()
+        (logger.info if fast else logger.warning)(line)
     policy = Policy(model, processor, center_crop=cfg.center_crop, max_batch_size=cfg.max_batch_size,
-                    name=display_name(cfg.openvla_path))
+                    name=display_name(cfg.openvla_path), compile=cfg.compile)
     if cfg.warmup:
         logger.info("warm-up prediction took %.2f s", policy.warmup())
     return policy

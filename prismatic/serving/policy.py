@@ -19,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from prismatic.models.precision import part_precisions
 from prismatic.vla.prompting import vla_prompt
 from prismatic.vla.datasets.image_ops import DEFAULT_CROP_AREA, center_crop
 
@@ -67,14 +68,9 @@ def check_proprio(proprio: Any, dim: int) -> np.ndarray:
 
 
 def model_precision(model: torch.nn.Module) -> str:
-    """``int4`` / ``int8`` for bitsandbytes-quantized models, else the LLM weights' dtype (``bf16``, ``fp32``...)."""
-    kinds = {type(m).__name__ for m in model.modules()}
-    if "Linear4bit" in kinds or "LinearNF4" in kinds or "LinearFP4" in kinds:
-        return "int4"
-    if "Linear8bitLt" in kinds:
-        return "int8"
-    dtype = model.get_input_embeddings().weight.dtype
-    return {torch.float32: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}.get(dtype, str(dtype))
+    """``fp32`` / ``bf16`` / ``fp16`` / ``int8`` / ``int4``, or ``"<vision> vision + <llm> llm"`` when they differ."""
+    parts = part_precisions(model)
+    return parts["llm"] if parts["vision"] == parts["llm"] else f"{parts['vision']} vision + {parts['llm']} llm"
 
 
 @dataclass
@@ -92,7 +88,9 @@ class Policy:
 
     ``center_crop`` applies the centre crop of area ``crop_area`` (SPEC §5) that models trained with image
     augmentation expect. ``max_batch_size`` bounds micro-batches (1 serializes requests one by one);
-    ``max_queue`` bounds waiting requests (more raise :class:`PolicyBusyError`).
+    ``max_queue`` bounds waiting requests (more raise :class:`PolicyBusyError`). ``compile`` runs the compiled
+    decoder (``predict_action(compile=True)``); micro-batches are then padded to a power of two so that only
+    :attr:`batch_buckets` sizes ever compile, and :meth:`warmup` compiles them all before the first request.
     """
 
     def __init__(
@@ -105,6 +103,7 @@ class Policy:
         max_batch_size: int = 8,
         max_queue: int = 256,
         name: str | None = None,
+        compile: bool = False,
     ) -> None:
         if max_batch_size < 1:
             raise ValueError(f"max_batch_size must be >= 1, got {max_batch_size}")
@@ -113,6 +112,7 @@ class Policy:
         self.center_crop = center_crop
         self.crop_area = crop_area
         self.max_batch_size = max_batch_size
+        self.compile = compile
         self.name = name or str(getattr(model.config, "_name_or_path", "") or type(model).__name__)
         self.precision = model_precision(model)
         self._queue: queue.Queue[_Request | None] = queue.Queue(maxsize=max_queue)
@@ -189,6 +189,7 @@ class Policy:
             "action_chunk": self.action_chunk,
             "action_head": getattr(self.model.config, "action_head", "tokens"),
             "precision": self.precision,
+            "compiled": self.compile,
             "device": str(self.device),
             "center_crop": self.center_crop,
             "max_batch_size": self.max_batch_size,
@@ -217,21 +218,39 @@ class Policy:
             frames = [[frame, self._prepare(wrist)] for frame, (wrist, _) in zip(frames, extras)]
         state = np.stack([s for _, s in extras]) if self.proprio_dim else None
         prompts = [vla_prompt(text) for text in instructions]
+        n = len(prompts)
+        if self.compile:  # pad to a compiled batch size with copies of the last observation
+            size = next(b for b in self.batch_buckets if b >= n) if n <= self.max_batch_size else n
+            frames, prompts = frames + [frames[-1]] * (size - n), prompts + [prompts[-1]] * (size - n)
+            state = None if state is None else np.concatenate([state, np.repeat(state[-1:], size - n, 0)])
         with self._model_lock:
             inputs = self.processor(prompts, frames).to(self.device)
             kwargs = {"proprio": state} if state is not None else {}
+            if self.compile:
+                kwargs["compile"] = True
             actions = self.model.predict_action(**inputs, unnorm_key=key, **kwargs)
         shape = (self.action_chunk, -1) if self.action_chunk > 1 else (-1,)
-        return np.asarray(actions, dtype=np.float64).reshape(len(images), *shape)
+        return np.asarray(actions, dtype=np.float64).reshape(len(prompts), *shape)[:n]
+
+    @property
+    def batch_buckets(self) -> list[int]:
+        """The batch sizes a compiled policy runs: powers of two below ``max_batch_size``, and it."""
+        sizes = [1 << i for i in range(self.max_batch_size.bit_length()) if 1 << i < self.max_batch_size]
+        return [*sizes, self.max_batch_size]
 
     def warmup(self, timeout: float | None = 600.0) -> float:
         """One prediction on a gray frame through the worker, so the first real request doesn't pay for lazy
-        initialization (kernel selection, CUDA context, the worker's thread pool); returns its seconds."""
+        initialization (kernel selection, CUDA context, the worker's thread pool); a compiled policy also compiles
+        every batch bucket here. Returns its seconds."""
         start = time.perf_counter()
         gray = np.full((224, 224, 3), 128, np.uint8)
         self.act(gray, "warm up", self.unnorm_keys[0], timeout=timeout,
                  image_wrist=gray if self.num_images > 1 else None,
                  proprio=np.zeros(self.proprio_dim) if self.proprio_dim else None)
+        for size in self.batch_buckets[1:] if self.compile else []:
+            self.predict([gray] * size, ["warm up"] * size, self.unnorm_keys[0],
+                         [gray] * size if self.num_images > 1 else None,
+                         [np.zeros(self.proprio_dim)] * size if self.proprio_dim else None)
         return time.perf_counter() - start
 
     def _prepare(self, image: np.ndarray) -> np.ndarray:

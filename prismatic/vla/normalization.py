@@ -66,3 +66,28 @@ def unnormalize_actions(
         lo, hi = np.asarray(stats[lo_key]), np.asarray(stats[hi_key])
         out = 0.5 * (normalized + 1.0) * (hi - lo) + lo
     return np.where(mask, out, normalized)
+
+
+def normalize_proprio(proprio: Any, dataset_stats: Mapping[str, Any], name: str, dim: int, batch: int
+                      ) -> np.ndarray | None:
+    """A model input's raw robot state ``(P,)`` / ``(B, P)`` normalized with the dataset's ``proprio`` statistics
+    (every dimension, as the data pipeline does), ``[B, P]``; ``None`` for a model without a state input (``dim``
+    0). Raises a ``ValueError`` that says what was expected for a missing, superfluous or misshapen state."""
+    if not dim:
+        if proprio is not None:
+            raise ValueError("this model takes no proprio input (its config has proprio_dim=0); drop proprio")
+        return None
+    if proprio is None:
+        raise ValueError(f"this model needs proprio: the robot state, {dim} values per observation")
+    if hasattr(proprio, "detach"):  # a torch tensor
+        proprio = proprio.detach().cpu().numpy()
+    state = np.asarray(proprio, np.float64)
+    state = state.reshape(1, -1) if state.ndim == 1 else state
+    if state.shape != (batch, dim):
+        raise ValueError(f"proprio must have shape ({dim},) or ({batch}, {dim}) for {batch} prompt(s), "
+                         f"got {tuple(np.shape(proprio))}")
+    stats = dataset_stats.get("proprio")
+    if stats is None or len(stats.get("q01", ())) != dim:
+        raise ValueError(f"the statistics of {name!r} have no {dim}-D proprio entry; this model needs them to "
+                         f"normalize the state (train with the dataset's proprio)")
+    return normalize(state, {k: v for k, v in stats.items() if k != "mask"})
