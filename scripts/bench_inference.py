@@ -4,6 +4,8 @@
     python scripts/bench_inference.py [--model tiny-dinosiglip+tiny-llama] [--device auto] [--quant]
                                       [--precisions fp32,bf16,int8,int4] [--batch-sizes 1,4,8] [--iters 5]
     python scripts/bench_inference.py --model prism-dinosiglip-224px+7b     # on a GPU: bf16, int8, int4
+    python scripts/bench_inference.py --stages --model prism-dinosiglip-224px+perf-llama --threads 1 \
+        --variants fp32,bf16,bf16+compile,bf16/fp32 --batch-sizes 1,4,8    # where the time goes
 
 What is measured, and how: :mod:`prismatic.bench.inference`. Prints one row per precision (Hz of ``generate`` and
 of the fast path at batch 1, actions per second per batch size, peak and weights memory, token agreement with the
@@ -51,6 +53,11 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     parser.add_argument("--heads", nargs="+", default=None, choices=["tokens", "tokens-parallel", "l1"],
                         help="compare action heads instead of precisions (fp32; see prismatic/bench/heads.py)")
     parser.add_argument("--action-chunk", type=int, default=8, help="actions per query of the chunked heads")
+    parser.add_argument("--stages", action="store_true",
+                        help="time each stage per --variants (see prismatic/bench/stages.py)")
+    parser.add_argument("--variants", default="fp32,bf16,bf16+compile,bf16/fp32",
+                        help="with --stages: PRECISION[/LLM_PRECISION][+compile], comma-separated; the first two "
+                             "are the references (fp32 for agreement, the second for the speed ratio)")
     args = parser.parse_args(argv)
     args.batch_sizes = sorted({int(b) for b in args.batch_sizes.split(",")} | {1})
     return args
@@ -89,6 +96,20 @@ def main(argv: Optional[list[str]] = None) -> list[Result]:
                         agree_inputs=args.agree_inputs, seed=args.seed)
 
     print(f"# {args.model} on {device} ({machine_line(device)})")
+    if args.stages:
+        from prismatic.bench.stages import print_stages_table, run_stages
+        from prismatic.models.precision import cpu_bf16_report
+
+        variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+        if device.type == "cpu":
+            print("# " + cpu_bf16_report()[1])
+        rows = run_stages(args.model, variants, args.batch_sizes, args.iters, args.warmup, args.prompt_len, device,
+                          args.seed)
+        print()
+        print_stages_table(rows, baseline=variants[1] if len(variants) > 1 else variants[0])
+        if args.json:
+            Path(args.json).write_text(json.dumps([r.row() for r in rows], indent=2) + "\n")
+        return rows
     if args.heads:
         from prismatic.bench.heads import print_heads_table, run_heads
 

@@ -51,6 +51,11 @@ register_model("siglip-224px+7b", vision_backbone_id="siglip-vit-so400m", llm_ba
 register_model("dinov2-224px+7b", vision_backbone_id="dinov2-vit-l", llm_backbone_id="vicuna-v15-7b",
                arch_specifier="no-align+gelu-mlp", image_resize_strategy="letterbox")
 
+# === The inference benchmark's perf-sized model: the 7B's real vision towers, a small Llama of the same layout ===
+register_model("prism-dinosiglip-224px+perf-llama", vision_backbone_id="dinosiglip-vit-so-224px",
+               llm_backbone_id="perf-llama", arch_specifier="no-align+fused-gelu-mlp",
+               image_resize_strategy="resize-naive")
+
 # === Tiny CPU models: the same classes, a few blocks of small width ===
 register_model("tiny-dinosiglip+tiny-llama", vision_backbone_id="tiny-dinosiglip-vit", llm_backbone_id="tiny-llama",
                arch_specifier="no-align+fused-gelu-mlp", image_resize_strategy="resize-naive", llm_max_length=512)

@@ -40,6 +40,13 @@ LLM_BACKBONES: dict[str, LLMSpec] = {
                           "num_attention_heads": 4, "num_key_value_heads": 4, "max_position_embeddings": 512},
         tokenizer_path=str(TINY_TOKENIZER_DIR),
     ),
+    # Benchmark backbone: Llama-2's vocabulary and layer layout at 1/4 width and 8 layers (the inference benchmark's
+    # "perf-sized" model, whose real-size vision towers dominate a CPU query as they do the 7B's).
+    "perf-llama": LLMSpec(
+        "meta-llama/Llama-2-7b-hf",
+        config_overrides={"hidden_size": 1024, "intermediate_size": 2752, "num_hidden_layers": 8,
+                          "num_attention_heads": 16, "num_key_value_heads": 16},
+    ),
 }
 
 
