@@ -51,6 +51,7 @@ class Settings:
     warmup: int = 2
     latency_iters: int = 10
     latency_warmup: int = 3
+    latency_batches: tuple[int, ...] = (1, 8)
     text_tokens: int = memory.TEXT_TOKENS
     fit_fraction: float = 0.85
     budget_s: float = 420.0
@@ -268,26 +269,60 @@ def part_inference(s: Settings, device: torch.device) -> list[Row]:
     reset_nonpersistent_buffers(model, device)
     fill_random(model)
     model.eval()
-    ids, pixels = make_inputs(config, 1, 24, seed=0)
-    ids, pixels = ids.to(device), pixels.to(device, torch.bfloat16)
-    mask = torch.ones_like(ids)
+    from prismatic.bench.stages import decode_step_seconds
+
     n = model.get_action_dim()
+    weight_bytes = sum(p.numel() * p.element_size() for p in model.language_model.parameters())
+    bandwidth = copy_bandwidth(device, 1.0 if device.type == "cuda" else 0.25)
+    rows = [Row("inference", f"bandwidth limit of one decode step: LLM weights {weight_bytes / 1e9:.2f} GB / "
+                             f"measured copy bandwidth {bandwidth / 1e9:.0f} GB/s",
+                speed=f"{weight_bytes / bandwidth * 1e3:.2f} ms per step ({bandwidth / weight_bytes / n:.1f} Hz "
+                      f"for {n} steps, LLM weights only)")]
+    for batch in s.latency_batches:
+        ids, pixels = make_inputs(config, batch, 24, seed=0)
+        ids, pixels = ids.to(device), pixels.to(device, torch.bfloat16)
+        rows += latency_rows(s, model, ids, pixels, n, a, config, device, decode_step_seconds)
+    return rows
+
+
+def copy_bandwidth(device: torch.device, gib: float = 1.0) -> float:
+    """Bytes per second of a device-to-device copy (read + write) of ``gib`` GiB, best of 5."""
+    src = torch.empty(int(gib * 2**30), dtype=torch.uint8, device=device)
+    dst = torch.empty_like(src)
+    best = float("inf")
+    for _ in range(5):
+        sync(device)
+        start = time.perf_counter()
+        dst.copy_(src)
+        sync(device)
+        best = min(best, time.perf_counter() - start)
+    return 2 * src.numel() / best
+
+
+def latency_rows(s: Settings, model: Any, ids: torch.Tensor, pixels: torch.Tensor, n: int, a: Any, config: Any,
+                 device: torch.device, decode_step_seconds: Callable[..., float]) -> list[Row]:
+    """Latency of each decoding path at one batch size, with the ms per decode step where it is measurable."""
+    mask = torch.ones_like(ids)
     total = ids.shape[1] + a.num_patches + n
     kv = 2 * a.llm_layers * total * config.text_config.num_key_value_heads * config.text_config.head_dim * 2
-    predicted = a.base * 2 + kv
+    predicted = a.base * 2 + kv * ids.shape[0]
+    batch = ids.shape[0]
 
     def static() -> Any:
         return model.decode_actions(model.greedy_action_tokens(ids, mask, pixels, n, static_cache=True).cpu().numpy())
 
-    paths: list[tuple[str, Callable[[], Any]]] = [
-        ("predict_action, default greedy loop (dynamic KV cache)", lambda: model.predict_action(ids, pixels)),
+    paths: list[tuple[str, Callable[[], Any], bool | None]] = [
+        ("predict_action, default greedy loop (dynamic KV cache)", lambda: model.predict_action(ids, pixels), False),
         ("predict_action(use_generate=True): HF generate",
-         lambda: model.predict_action(ids, pixels, use_generate=True)),
-        ("greedy_action_tokens(static_cache=True) + decode_actions", static),
+         lambda: model.predict_action(ids, pixels, use_generate=True), None),
+        ("greedy_action_tokens(static_cache=True) + decode_actions", static, None),
     ]
+    if device.type == "cuda":  # compiling takes minutes on a CPU; tests/models/test_decoding.py covers it there
+        paths.append(("predict_action(compile=True): compiled towers + decode step, static cache, CUDA graphs",
+                      lambda: model.predict_action(ids, pixels, compile=True), True))
     rows = []
-    for what, fn in paths:
-        row = Row("inference", f"{what}, batch 1, bf16, {ids.shape[1]}-token prompt", predicted=predicted)
+    for what, fn, compiled in paths:
+        row = Row("inference", f"{what}, batch {batch}, bf16, {ids.shape[1]}-token prompt", predicted=predicted)
         try:
             reset_peak(device)
             for _ in range(s.latency_warmup):
@@ -300,7 +335,10 @@ def part_inference(s: Settings, device: torch.device) -> list[Row]:
                 sync(device)
                 times.append(time.perf_counter() - start)
             median = statistics.median(times)
-            row.speed = f"{median * 1e3:.1f} ms ({1 / median:.1f} Hz), median of {s.latency_iters}"
+            row.speed = (f"{median * 1e3:.1f} ms ({batch / median:.1f} actions/s), median of {s.latency_iters}")
+            if compiled is not None:
+                step = decode_step_seconds(model, ids, pixels, compiled, 3, sync=lambda: sync(device))
+                row.speed += f"; {step * 1e3:.2f} ms per decode step"
             row.peak = peak_bytes(device)
         except Exception as exc:  # noqa: BLE001 - the row reports it
             row.note = error_text(exc)

@@ -96,20 +96,23 @@ def stage_calls(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: b
     }
 
 
-def decode_step_seconds(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: bool, iters: int) -> float:
+def decode_step_seconds(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: bool, iters: int,
+                        sync: Callable[[], Any] = lambda: None) -> float:
     """One decode step: the difference of greedy decoding ``1 + 2 * iters`` tokens and 1 token, over ``2 * iters``
-    (best of 3 each, so that the prefill's cost cancels)."""
+    (best of 3 each, so that the prefill's cost cancels; ``sync`` waits for a GPU)."""
     aligned, mask = model._left_align(ids, None)
     pv = pixels.to(model.vision_dtype)
     decoder = model.compiled_decoder() if compiled else None
 
     def decode(n: int) -> float:
+        sync()
         start = time.perf_counter()
         if decoder is None:
             model.greedy_action_tokens(aligned, mask, pv, n)
         else:
             with model.vision_runner(decoder.vision):
                 decoder.tokens(aligned, mask, pv, n)
+        sync()
         return time.perf_counter() - start
 
     n = 1 + 2 * iters

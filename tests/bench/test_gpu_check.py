@@ -24,13 +24,17 @@ def test_cpu_tiny_mode_prints_a_row_for_every_part() -> None:
     assert lines[0].startswith("GPU check: CPU") and "tiny-dinosiglip+tiny-llama" in lines[0]
     rows = [line for line in lines if line.startswith("| ") and not line.startswith("| part")]
     parts = [row.split(" | ")[0].strip("| ") for row in rows]
-    assert parts == ["lora", "fsdp", "inference", "inference", "inference"], out.stdout
+    # the bandwidth row, then generate / greedy loop / static cache at batch 1 and 8 (compiled rows: CUDA only)
+    assert parts == ["lora", "fsdp"] + ["inference"] * 7, out.stdout
     assert not any("ERROR" in row or "skipped" in row for row in rows), out.stdout
     assert "LoRA r=32, batch 8" in rows[0] and "steps/s" in rows[0]
     assert "LLM cut to 2 of 3 layers" in rows[1] and "steps/s" in rows[1]
-    assert [("generate" in r, "static_cache=True" in r) for r in rows[2:]] == [(False, False), (True, False),
-                                                                              (False, True)]
-    assert all("ms (" in r for r in rows[2:])
+    assert "bandwidth limit" in rows[2] and "ms per step" in rows[2]
+    paths = [(False, False), (True, False), (False, True)]
+    assert [("generate" in r, "static_cache=True" in r) for r in rows[3:]] == paths * 2
+    assert ["batch 1" in r for r in rows[3:]] == [True] * 3 + [False] * 3
+    assert all("ms (" in r and "actions/s" in r for r in rows[3:])
+    assert "ms per decode step" in rows[3]
 
 
 @pytest.mark.skipif(shutil.which("nvidia-smi") is not None, reason="this machine has nvidia-smi")
