@@ -21,19 +21,22 @@ import torch.distributed as dist
 from prismatic.vla.action_tokenizer import ActionTokenizer
 from prismatic.vla.datasets.datasets import IGNORE_INDEX
 
-#: the columns of one row of sums
+#: the columns of one row of sums (then, for chunks of K > 1 actions, the L1 sum of each chunk step)
 COLUMNS = ("loss_sum", "supervised", "action_tokens", "correct", "l1_sum", "samples")
 
 
 class ActionMetrics:
     """Sums of one optimizer step's metrics, per dataset, on the device; reduced across ranks in one collective."""
 
-    def __init__(self, dataset_names: Sequence[str], action_tokenizer: ActionTokenizer, device: torch.device) -> None:
+    def __init__(self, dataset_names: Sequence[str], action_tokenizer: ActionTokenizer, device: torch.device,
+                 action_chunk: int = 1) -> None:
         self.names = sorted(set(dataset_names))
         self.index = {name: i for i, name in enumerate(self.names)}
         self.tok = action_tokenizer
+        self.chunk = action_chunk
         self.centers = torch.as_tensor(action_tokenizer.bin_centers, dtype=torch.float64, device=device)
-        self.sums = torch.zeros(len(self.names) + 1, len(COLUMNS), dtype=torch.float64, device=device)
+        steps = action_chunk if action_chunk > 1 else 0
+        self.sums = torch.zeros(len(self.names) + 1, len(COLUMNS) + steps, dtype=torch.float64, device=device)
 
     def dataset_ids(self, dataset_names: Sequence[str]) -> torch.Tensor:
         """The row of each sample's dataset (a clear error for a dataset that is not in the mixture)."""
@@ -53,14 +56,21 @@ class ActionMetrics:
         preds = logits[:, :-1].argmax(dim=-1)
         gt = labels[:, 1:]
         mask = (gt > self.tok.action_token_begin_idx) & (gt < self.tok.vocab_size)
-        per_sample = torch.stack([
-            torch.zeros(gt.shape[0], dtype=torch.float64, device=gt.device),
-            (gt != IGNORE_INDEX).sum(1).double(),
-            mask.sum(1).double(),
-            ((preds == gt) & mask).sum(1).double(),
-            torch.where(mask, (self._decode(preds) - self._decode(gt)).abs(), 0.0).sum(1),
-            torch.ones(gt.shape[0], dtype=torch.float64, device=gt.device),
-        ], dim=1).to(self.sums.device)
+        l1 = torch.where(mask, (self._decode(preds) - self._decode(gt)).abs(), 0.0)
+        self._accumulate(dataset_ids, (gt != IGNORE_INDEX).sum(1).double(), mask.sum(1).double(),
+                         ((preds == gt) & mask).sum(1).double(), l1.sum(1), None, loss_sum)
+
+    def _accumulate(self, dataset_ids: torch.Tensor, supervised: torch.Tensor, tokens: torch.Tensor,
+                    correct: torch.Tensor, l1_sum: torch.Tensor, l1_per_step: torch.Tensor | None,
+                    loss_sum: torch.Tensor | None) -> None:
+        """Add per-sample sums ``[B]`` (and ``[B, K]`` step L1 sums) into their datasets' rows and the total."""
+        batch = supervised.shape[0]
+        zeros = torch.zeros(batch, dtype=torch.float64, device=supervised.device)
+        columns = [zeros, supervised, tokens, correct, l1_sum, torch.ones_like(zeros)]
+        if self.sums.shape[1] > len(COLUMNS):
+            steps = l1_per_step if l1_per_step is not None else zeros[:, None].expand(batch, self.chunk)
+            columns += list(steps.double().unbind(1))
+        per_sample = torch.stack(columns, dim=1).to(self.sums.device)
         self.sums[:-1].index_add_(0, dataset_ids.to(self.sums.device), per_sample)
         self.sums[-1] += per_sample.sum(0)
         if loss_sum is not None:
@@ -79,18 +89,11 @@ class ActionMetrics:
             actions = outputs["actions"].reshape(action_labels.shape).double()
             preds = self._encode(actions)
             l1 = (actions - self._decode(action_labels)).abs()
-        correct = (preds == action_labels)
-        n = action_labels.shape[1]
-        per_sample = torch.stack([
-            torch.zeros(action_labels.shape[0], dtype=torch.float64, device=l1.device),
-            torch.full((action_labels.shape[0],), float(n), dtype=torch.float64, device=l1.device),
-            torch.full((action_labels.shape[0],), float(n), dtype=torch.float64, device=l1.device),
-            correct.sum(1).double(), l1.sum(1), torch.ones(action_labels.shape[0], dtype=torch.float64, device=l1.device),
-        ], dim=1).to(self.sums.device)
-        self.sums[:-1].index_add_(0, dataset_ids.to(self.sums.device), per_sample)
-        self.sums[-1] += per_sample.sum(0)
-        if loss_sum is not None:
-            self.sums[-1, 0] += loss_sum.detach().double()
+        batch, n = action_labels.shape
+        count = torch.full((batch,), float(n), dtype=torch.float64, device=l1.device)
+        per_step = l1.reshape(batch, self.chunk, -1).sum(2) if self.chunk > 1 and n % self.chunk == 0 else None
+        self._accumulate(dataset_ids, count, count, (preds == action_labels).sum(1).double(), l1.sum(1), per_step,
+                         loss_sum)
 
     def _encode(self, actions: torch.Tensor) -> torch.Tensor:
         """SPEC §2's encoding on the device: ``V - digitize(clip(a), bins)``."""
@@ -102,21 +105,25 @@ class ActionMetrics:
         once, and reset.
 
         Returns ``loss`` (mean over supervised tokens, when losses were added), ``action_accuracy``, ``l1_loss``,
-        ``samples`` and, for each dataset present in the step, ``{name}/action_accuracy``, ``{name}/l1_loss``
-        and ``{name}/samples``.
+        ``samples``, ``l1_loss/step_{k}`` for each step of a parallel head's chunk and, for each dataset present in
+        the step, ``{name}/action_accuracy``, ``{name}/l1_loss`` and ``{name}/samples``.
         """
         sums = self.sums.clone()
         self.sums.zero_()
         if across_ranks and dist.is_initialized() and dist.get_world_size() > 1:
             dist.all_reduce(sums, op=dist.ReduceOp.SUM)
         table = sums.tolist()  # the one host sync of the step
-        loss_sum, supervised, tokens, correct, l1, samples = table[-1]
+        loss_sum, supervised, tokens, correct, l1, samples = table[-1][:len(COLUMNS)]
         out: dict[str, float] = {"samples": samples}
         if supervised and loss_sum:
             out["loss"] = loss_sum / supervised
         if tokens:
             out.update(action_accuracy=correct / tokens, l1_loss=l1 / tokens)
-        for name, (_, _, n_tok, n_correct, l1_sum, n_samples) in zip(self.names, table):
+            per_step_tokens = tokens / self.chunk
+            for k, step_sum in enumerate(table[-1][len(COLUMNS):]):
+                if step_sum:  # parallel heads: the L1 of chunk step k (later steps predict further ahead)
+                    out[f"l1_loss/step_{k}"] = step_sum / per_step_tokens
+        for name, (_, _, n_tok, n_correct, l1_sum, n_samples) in zip(self.names, (r[:len(COLUMNS)] for r in table)):
             if n_tok:
                 out[f"{name}/action_accuracy"] = n_correct / n_tok
                 out[f"{name}/l1_loss"] = l1_sum / n_tok

@@ -33,7 +33,7 @@ from prismatic.training.runs import check_resume_compatible, export_run, save_ru
 from prismatic.training.stages import count_parameters
 from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets import IGNORE_INDEX, PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
-from prismatic.vla.datasets.normalization import save_dataset_statistics
+from prismatic.vla.datasets.statistics_file import save_dataset_statistics
 
 _log = logging.getLogger("train")
 
@@ -204,7 +204,7 @@ def train(cfg: TrainConfig) -> Path:
     steps_per_epoch = math.ceil(len(dataset) / vla.global_batch_size)
     max_steps = vla.max_steps if vla.max_steps is not None else vla.epochs * steps_per_epoch
     scheduler = build_scheduler(optimizer, vla.lr_schedule, vla.warmup_steps, max_steps)
-    metrics = ActionMetrics(list(dataset.dataset_statistics), vla_model.action_tokenizer, ctx.device)
+    metrics = ActionMetrics(list(dataset.dataset_statistics), vla_model.action_tokenizer, ctx.device, vla.action_chunk)
 
     step = 0
     if cfg.resume:

@@ -16,3 +16,22 @@ def test_accuracy_and_l1_on_action_positions_only() -> None:
     l1 = np.abs(tok.decode(np.array([1201])) - tok.decode(np.array([1200])))[0] / 4
     assert abs(out["l1_loss"] - l1) < 1e-7
     assert out["a/action_accuracy"] == 0.5 and out["b/action_accuracy"] == 1.0 and out["b/l1_loss"] == 0.0
+
+
+def test_a_parallel_head_logs_the_l1_of_each_chunk_step() -> None:
+    from prismatic.training.metrics import ActionMetrics
+
+    tok = ActionTokenizer(1280)
+    chunk, dim = 3, 2
+    targets = torch.zeros(2, chunk, dim, dtype=torch.float64)  # normalized targets: all 0
+    labels = torch.as_tensor(tok.encode(targets.numpy().reshape(2, -1)))
+    # predictions off by 0.1 at step 0, 0.2 at step 1, 0.3 at step 2 (both samples, both dims)
+    predicted = targets + torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64)[None, :, None]
+    metrics = ActionMetrics(["a", "b"], tok, torch.device("cpu"), action_chunk=chunk)
+    metrics.add_parallel({"actions": predicted.float()}, labels, torch.tensor([0, 1]))
+    out = metrics.reduce(across_ranks=False)
+    centre = float(tok.decode(labels[:1, :1].numpy())[0, 0])  # the target bin's centre, not exactly 0
+    for k, err in enumerate([0.1, 0.2, 0.3]):
+        assert abs(out[f"l1_loss/step_{k}"] - abs(err - centre)) < 1e-6
+    assert abs(out["l1_loss"] - np.mean([abs(e - centre) for e in (0.1, 0.2, 0.3)])) < 1e-6
+    assert out["a/samples"] == 1 and out["b/samples"] == 1

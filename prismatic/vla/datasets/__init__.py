@@ -6,20 +6,19 @@ TensorFlow nor torch, and TensorFlow loads only when an RLDS pipeline is built. 
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from prismatic.util.lazy import lazy_exports
 
 _EXPORTS = {
     "RLDSDataset": "prismatic.vla.datasets.datasets",
     "RLDSBatchTransform": "prismatic.vla.datasets.datasets",
     "PaddedCollatorForActionPrediction": "prismatic.vla.datasets.datasets",
     "IGNORE_INDEX": "prismatic.vla.datasets.datasets",
-    "NormalizationType": "prismatic.vla.datasets.normalization",
-    "normalize": "prismatic.vla.datasets.normalization",
-    "unnormalize": "prismatic.vla.datasets.normalization",
-    "save_dataset_statistics": "prismatic.vla.datasets.normalization",
-    "load_dataset_statistics": "prismatic.vla.datasets.normalization",
-    "select_statistics": "prismatic.vla.datasets.normalization",
+    "NormalizationType": "prismatic.vla.normalization",
+    "normalize": "prismatic.vla.normalization",
+    "unnormalize_actions": "prismatic.vla.normalization",
+    "save_dataset_statistics": "prismatic.vla.datasets.statistics_file",
+    "load_dataset_statistics": "prismatic.vla.datasets.statistics_file",
+    "select_statistics": "prismatic.vla.datasets.statistics_file",
     "center_crop": "prismatic.vla.datasets.image_ops",
     "rotate_180": "prismatic.vla.datasets.image_ops",
     "make_dataset_from_rlds": "prismatic.vla.datasets.rlds.dataset",
@@ -29,11 +28,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -211,7 +211,7 @@ class RLDSDataset(IterableDataset):
 
     Yields ``batch_transform(sample)`` per frame (the raw numpy sample when ``batch_transform`` is None). Built
     statistics are in :attr:`dataset_statistics` (save them with
-    :func:`prismatic.vla.datasets.normalization.save_dataset_statistics`); ``len()`` is the number of transitions
+    :func:`prismatic.vla.datasets.statistics_file.save_dataset_statistics`); ``len()`` is the number of transitions
     in the mixture. ``rank`` / ``world_size`` default to ``torch.distributed``'s; every rank reads a disjoint slice
     of every dataset. See the module docstring for :meth:`state_dict` / :meth:`load_state_dict`.
 

@@ -56,7 +56,7 @@ def test_inference_imports_pull_in_no_tensorflow() -> None:
         "import sys, types\n"
         f"pkg = types.ModuleType('prismatic'); pkg.__path__ = [{str(root / 'prismatic')!r}]\n"
         "sys.modules['prismatic'] = pkg\n"
-        "import prismatic.vla.datasets.image_ops, prismatic.vla.datasets.normalization, prismatic.vla.datasets\n"
+        "import prismatic.vla.datasets.image_ops, prismatic.vla.datasets.statistics_file, prismatic.vla.datasets\n"
         "from prismatic.vla.datasets import center_crop, normalize\n"
         "assert 'tensorflow' not in sys.modules, 'tensorflow imported'\n"
     )

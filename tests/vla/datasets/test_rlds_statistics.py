@@ -10,16 +10,15 @@ import numpy as np
 import pytest
 from rlds_test_helpers import MIX_CONFIG, MIX_EPISODES, identity, mix_episode
 
-from prismatic.vla.datasets.normalization import (
-    NormalizationType,
+from prismatic.vla.datasets.statistics_file import (
     default_action_mask,
     load_dataset_statistics,
-    normalize,
     save_dataset_statistics,
     select_statistics,
-    unnormalize,
     write_json_atomic,
 )
+from prismatic.vla.normalization import NormalizationType, normalize
+from prismatic.vla.normalization import unnormalize_actions as unnormalize
 
 
 def _numpy_stats(x: np.ndarray) -> dict[str, np.ndarray]:

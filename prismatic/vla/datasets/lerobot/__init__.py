@@ -16,8 +16,7 @@ Nothing heavy is imported until used (TensorFlow only by the reader's ``tf.data`
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from prismatic.util.lazy import lazy_exports
 
 _EXPORTS = {
     "register_lerobot_dataset": "prismatic.vla.datasets.lerobot.config",
@@ -41,11 +40,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

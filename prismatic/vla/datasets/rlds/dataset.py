@@ -31,7 +31,8 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
-from prismatic.vla.datasets.normalization import NormalizationType, load_dataset_statistics
+from prismatic.vla.datasets.statistics_file import load_dataset_statistics
+from prismatic.vla.normalization import NormalizationType
 from prismatic.vla.datasets.rlds import obs_transforms, reader, statistics, traj_transforms
 from prismatic.vla.datasets.rlds.oxe import registry
 from prismatic.vla.datasets.rlds.tf_setup import graph_fn, tf

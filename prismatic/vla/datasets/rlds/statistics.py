@@ -31,7 +31,8 @@ import numpy as np
 import tensorflow_datasets as tfds
 
 from prismatic.util.progress import progress_bar
-from prismatic.vla.datasets.normalization import NormalizationType, default_action_mask, write_json_atomic
+from prismatic.vla.datasets.statistics_file import default_action_mask, write_json_atomic
+from prismatic.vla.normalization import NormalizationType
 from prismatic.vla.datasets.rlds import reader
 from prismatic.vla.datasets.rlds.tf_setup import graph_fn, tf
 
@@ -227,7 +228,7 @@ def get_dataset_statistics(
 
 
 # --------------------------------------------------------------------------------------------------------------
-# Normalization in the graph (numpy twins in prismatic.vla.datasets.normalization)
+# Normalization in the graph (numpy twins in prismatic.vla.normalization)
 # --------------------------------------------------------------------------------------------------------------
 
 

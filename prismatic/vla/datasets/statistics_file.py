@@ -1,15 +1,11 @@
-"""Dataset statistics for the data pipeline (SPEC §3), without TensorFlow: the ``dataset_statistics.json`` file
-(atomic writes, merging), the default normalization mask, and the normalization formulas.
+"""The ``dataset_statistics.json`` file (SPEC §3), without TensorFlow: atomic writes, loading, merging per dataset,
+selecting a dataset's entry, and the default action normalization mask the pipeline writes into it.
 
-The formulas themselves live in :mod:`prismatic.vla.normalization` (shared with the model's ``predict_action``)
-and are re-exported here, so training and inference cannot drift apart; the tf.data pipeline applies the same
-formulas in the graph (:func:`prismatic.vla.datasets.rlds.statistics.normalize_tf`, tested against these).
-
-Conventions (SPEC §3): ``BOUNDS_Q99`` (OpenVLA's default) maps ``[q01, q99]`` to ``[-1, 1]`` and clips, where
-``mask``; unmasked dims pass through; a masked dimension whose ``min`` equals its ``max`` becomes 0 (and
-un-normalizes back to that constant). ``BOUNDS`` uses ``min`` / ``max``; ``NORMAL`` is ``(x - mean) / (std + 1e-8)``.
-A missing ``mask`` means all True; the mask the pipeline *writes* is :func:`default_action_mask` unless a
-dataset config sets ``action_normalization_mask``.
+The normalization formulas that read these statistics are :mod:`prismatic.vla.normalization` (shared with the
+model's ``predict_action``); the tf.data pipeline applies the same formulas in the graph
+(:func:`prismatic.vla.datasets.rlds.statistics.normalize_tf`, tested against them). A missing ``mask`` means all
+True; the mask the pipeline *writes* is :func:`default_action_mask` unless a dataset config sets
+``action_normalization_mask``.
 """
 
 from __future__ import annotations
@@ -22,20 +18,16 @@ from pathlib import Path
 from typing import Any
 
 from prismatic.util.jsonable import to_jsonable
-from prismatic.vla.normalization import NormalizationType, normalize, resolve_unnorm_key
-from prismatic.vla.normalization import unnormalize_actions as unnormalize
+from prismatic.vla.normalization import resolve_unnorm_key
 
 STATISTICS_FILENAME = "dataset_statistics.json"
 
 __all__ = [
     "STATISTICS_FILENAME",
-    "NormalizationType",
     "default_action_mask",
     "load_dataset_statistics",
-    "normalize",
     "save_dataset_statistics",
     "select_statistics",
-    "unnormalize",
     "write_json_atomic",
 ]
 
