@@ -5,7 +5,8 @@ in code: ``collect(DATA_DIR, tasks, episodes_per_task, size=, seed=, camera=, ov
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
 held-out goals of ``2 * seed + 1``), ending episodes on success, keeps the successful ones, and writes
-``DATA_DIR/metaworld_mt/1.0.0`` (layout: :mod:`prismatic.eval.metaworld.dataset`). To train on it, use DATA_DIR
+``DATA_DIR/metaworld_mt/<DATASET_VERSION>`` (layout: :mod:`prismatic.eval.metaworld.dataset`: the primary and the wrist frames,
+the state, the action). To train on it, use DATA_DIR
 as the data root and name ``prismatic.eval.metaworld.dataset`` in the trainer's ``--data.dataset_modules``.
 
 Rollouts are CPU-bound (physics and software rendering, one core each), so tasks run in ``workers`` processes
@@ -37,7 +38,8 @@ def _rollout_task(task: str, episodes_per_task: int, seed: int, size: int, camer
     try:
         for episode in expert_episodes(task, episodes_per_task, seed=seed, size=size, camera=camera):
             obs = episode["steps"]["observation"]
-            obs["image"] = encode_png_frames(obs["image"])  # here, in parallel, not in the one writer process
+            for key in ("image", "wrist_image"):  # here, in parallel, not in the one writer process
+                obs[key] = encode_png_frames(obs[key])
             queue.put(episode)
         queue.put(None)
     except BaseException as exc:  # hand the failure to the parent, which re-raises it

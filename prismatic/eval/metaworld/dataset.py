@@ -5,6 +5,7 @@ prismatic.eval.metaworld.dataset``). Raw RLDS layout, one step per executed acti
 ``scripts/collect_metaworld.py``)::
 
     observation/image       uint8 [128, 128, 3] (PNG; upright frame before the action, ``close`` camera)
+    observation/wrist_image uint8 [128, 128, 3] (PNG; the same instant from the wrist camera, ``gripperPOV``)
     observation/state       float32 [4]  hand xyz (m), gripper opening in [0, 1] (Meta-World's state[:4])
     action                  float32 [4]  Meta-World action as executed: xyz delta, gripper effort, +1 = close
     language_instruction    text         e.g. "open the drawer"
@@ -14,6 +15,13 @@ prismatic.eval.metaworld.dataset``). Raw RLDS layout, one step per executed acti
 The standardization transform maps the gripper effort ``e`` to OpenVLA's absolute convention ``(1 - e) / 2``
 (1 = open, 0 = closed); evaluation maps policy outputs back with :func:`to_env_action` (``1 - 2 g``). Actions are
 4-D (``ActionEncoding.EEF_POS_GRIPPER``): xyz are normalized, the gripper is not (mask ``[T, T, T, F]``).
+
+The pipeline reads ``image`` as camera ``primary``, ``wrist_image`` as camera ``wrist`` (``image_wrist``) and
+``state`` as the 4-D ``proprio`` (normalized with the dataset statistics), so a model trained with
+``--vla.camera_views '[primary, wrist]' --vla.proprio_dim 4`` sees all three.
+
+Versions: 1.0.0 had no wrist frames; 1.1.0 adds ``observation/wrist_image`` (the episodes, primary frames and
+actions are otherwise the same for the same seed: rendering a second camera does not change the simulation).
 """
 
 from __future__ import annotations
@@ -34,12 +42,12 @@ __all__ = ["DATASET_NAME", "DATASET_CONFIG", "from_env_action", "metaworld_trans
            "to_env_action", "write_dataset"]
 
 DATASET_NAME = "metaworld_mt"
-DATASET_VERSION = "1.0.0"
+DATASET_VERSION = "1.1.0"  # 1.1.0: observation/wrist_image
 
 DATASET_CONFIG: dict[str, Any] = {
-    "image_obs_keys": {"primary": "image", "secondary": None, "wrist": None},
+    "image_obs_keys": {"primary": "image", "secondary": None, "wrist": "wrist_image"},
     "state_obs_keys": ["state"],
-    # The 4-D state (hand xyz, gripper opening) matches no OXE state layout; OpenVLA does not feed proprio anyway.
+    # The 4-D state (hand xyz, gripper opening) matches no OXE state layout; it is read and normalized as is.
     "state_encoding": StateEncoding.NONE,
     "action_encoding": ActionEncoding.EEF_POS_GRIPPER,
     "action_normalization_mask": [True, True, True, False],
@@ -53,6 +61,7 @@ def step_features(size: int = 128) -> dict[str, Any]:
     return {
         "observation": {
             "image": tfds.features.Image(shape=(size, size, 3), encoding_format="png"),
+            "wrist_image": tfds.features.Image(shape=(size, size, 3), encoding_format="png"),
             "state": tfds.features.Tensor(shape=(4,), dtype=np.float32),
         },
         "action": tfds.features.Tensor(shape=(4,), dtype=np.float32),
@@ -70,7 +79,7 @@ def write_dataset(
     progress: bool = True,
 ) -> Path:
     """Write episodes (as :func:`~prismatic.eval.metaworld.experts.expert_episodes` yields them) as
-    ``data_dir/metaworld_mt/1.0.0``; returns that folder. ``progress``: the writer's bar of episodes written."""
+    ``data_dir/metaworld_mt/<DATASET_VERSION>``; returns that folder. ``progress``: the writer's bar of episodes written."""
     return write_rlds_dataset(
         episodes,
         data_dir,

@@ -31,6 +31,16 @@ whose frames are half background. Any camera of the Meta-World model (``corner``
 ``corner3``, ``corner4``, ``topview``, ``behindGripper``, ``gripperPOV``) also works; the ``corner*`` cameras
 are mounted upside down (their image up axis points to the floor) and their frames are rotated by 180 degrees.
 
+Wrist camera. With ``wrist=True`` observations also hold ``image_wrist``, the same-size frame of Meta-World's
+``gripperPOV`` camera (:data:`WRIST_CAMERA`), drawn by the same viewer in the same GL context; it is rendered only
+when asked for, because a frame costs as much as the primary one (about 20 CPU-ms). The model has two cameras that
+move with the hand, and ``gripperPOV`` is the one that works as a wrist camera: it sits on the hand, looks down
+past the fingers (visible at the bottom-left of every frame) at what lies under and ahead of the gripper, and the
+window handle, the button and the drawer handle come into view as the hand approaches them. ``behindGripper``
+is a chase camera half a metre behind the hand, looking forward: at the start of window-open and
+button-press-topdown episodes the robot's own arm fills its whole frame, and later it shows the gripper small and
+from behind, much like the primary view. Both are upright as rendered (no rotation).
+
 Goals. ``gymnasium.make("Meta-World/MT1", seed=s, num_goals=n)`` draws ``n`` random task instances ("goals":
 object and target positions) from ``s``. Training goals come from MT1 seed ``2 * seed`` and held-out evaluation
 goals from ``2 * seed + 1`` (:func:`mt1_seed`), so no evaluation seed is ever a training seed, for any pair of
@@ -98,6 +108,8 @@ MAX_PATH_LENGTH = 500  # Meta-World refuses to step an episode past this
 #: Free-camera pose of the ``"close"`` view (MuJoCo ``mjvCamera`` fields; metres and degrees).
 CLOSE_CAMERA: dict[str, Any] = {"lookat": (-0.03, 0.70, 0.20), "distance": 1.3, "azimuth": 140.0, "elevation": -35.0}
 DEFAULT_CAMERA = "close"
+#: The hand-mounted camera of the Meta-World model used as the wrist view (see the module docstring for why).
+WRIST_CAMERA = "gripperPOV"
 
 _RENDER_HELP = (
     "Meta-World renders offscreen through EGL or OSMesa and neither works here. Install one of the Debian "
@@ -186,9 +198,11 @@ class MetaWorldEnv:
     """One Meta-World MT1 task: upright ``size``-px RGB frames, a language instruction, train or held-out goals.
 
     ``reset`` and ``step`` return observation dicts: ``image`` (uint8 ``[size, size, 3]``), ``proprio`` (float32
-    ``[4]``: hand xyz and gripper opening in [0, 1], what the dataset records as its state) and ``sim_state``
-    (Meta-World's 39-D state, which the scripted experts read). Episodes end on success
-    (``terminate_on_success``) or after ``max_steps`` (truncation). Use as a context manager or call ``close``.
+    ``[4]``: hand xyz and gripper opening in [0, 1], Meta-World's ``state[:4]``, the proprioceptive part of its
+    39-D observation and what the dataset records as its state), ``sim_state`` (the whole 39-D state, which the
+    scripted experts read) and, with ``wrist=True``, ``image_wrist`` (uint8 ``[size, size, 3]`` from
+    :data:`WRIST_CAMERA`). Episodes end on success (``terminate_on_success``) or after ``max_steps``
+    (truncation). Use as a context manager or call ``close``.
     """
 
     def __init__(
@@ -201,9 +215,10 @@ class MetaWorldEnv:
         camera: str = DEFAULT_CAMERA,
         size: int = 128,
         max_steps: int | None = None,
+        wrist: bool = False,
     ) -> None:
         import_metaworld()
-        self.task, self.split, self.size, self.camera = task, split, size, camera
+        self.task, self.split, self.size, self.camera, self.wrist = task, split, size, camera, wrist
         self.instruction = instruction_for(task)
         self.max_steps = max_steps or DEFAULT_MAX_STEPS.get(task, FALLBACK_MAX_STEPS)
         if not 0 < self.max_steps <= MAX_PATH_LENGTH:
@@ -231,6 +246,7 @@ class MetaWorldEnv:
         self.goal_index = -1
         self._viewer: Any = None
         self._rotate_180 = False if camera == "close" else self._camera_is_upside_down(camera)
+        self._wrist_camera_id = self._camera_id(WRIST_CAMERA)
 
     # --- goals ---
 
@@ -265,21 +281,31 @@ class MetaWorldEnv:
         return self._observation(state), float(reward), bool(terminated), bool(truncated), info
 
     def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        return {
+        obs = {
             "image": self.render(),
             "proprio": np.asarray(state[:4], dtype=np.float32),
             "sim_state": np.asarray(state, dtype=np.float64),
         }
+        if self.wrist:
+            obs["image_wrist"] = self.render_wrist()
+        return obs
 
     # --- rendering ---
 
-    def _camera_is_upside_down(self, camera: str) -> bool:
-        """Whether the image up axis of the model camera ``camera`` points to the floor (true of ``corner*``)."""
+    def _camera_id(self, camera: str) -> int:
+        """The id of the model camera ``camera``; a ``ValueError`` when the model has none of that name."""
         import mujoco
 
         cam_id = mujoco.mj_name2id(self._sim.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if cam_id < 0:
             raise ValueError(f"Meta-World has no camera {camera!r}; use 'close' or one of the model's cameras")
+        return cam_id
+
+    def _camera_is_upside_down(self, camera: str) -> bool:
+        """Whether the image up axis of the model camera ``camera`` points to the floor (true of ``corner*``)."""
+        import mujoco
+
+        cam_id = self._camera_id(camera)
         mujoco.mj_forward(self._sim.model, self._sim.data)
         return bool(self._sim.data.cam_xmat[cam_id].reshape(3, 3)[2, 1] < 0)
 
@@ -311,6 +337,17 @@ class MetaWorldEnv:
         if self._rotate_180:
             frame = frame[::-1, ::-1]
         return np.ascontiguousarray(frame)
+
+    def render_wrist(self) -> np.ndarray:
+        """The current frame of the wrist camera (:data:`WRIST_CAMERA`), uint8 ``[size, size, 3]``.
+
+        Drawn by the primary view's viewer, with its fast settings, by pointing its camera at the wrist camera for
+        this one frame; the primary :meth:`render` points it back (gymnasium passes its camera id on every call).
+        """
+        if self._viewer is None:
+            self._viewer = self._init_viewer()
+        self._viewer.make_context_current()
+        return np.ascontiguousarray(self._viewer.render(render_mode="rgb_array", camera_id=self._wrist_camera_id))
 
     def close(self) -> None:
         """Free the GL resources in this env's own context, then close the env.

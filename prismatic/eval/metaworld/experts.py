@@ -76,12 +76,14 @@ def expert_episodes(
     size: int = 128,
     camera: str = DEFAULT_CAMERA,
     max_steps: int | None = None,
+    wrist: bool = True,
 ) -> Iterator[dict[str, Any]]:
     """Roll out the scripted expert on ``num_episodes`` distinct *training* goals of ``task``; yield successes.
 
     Each episode is laid out for :func:`prismatic.vla.datasets.rlds.writer.write_rlds_dataset`: ``steps`` holds,
-    per step ``t``, the frame and state *before* the action (``observation/image`` uint8 ``[T, size, size, 3]``,
-    ``observation/state`` float32 ``[T, 4]``), the Meta-World action actually executed (``action`` float32
+    per step ``t``, the frames and state *before* the action (``observation/image`` uint8 ``[T, size, size, 3]``,
+    with ``wrist`` also ``observation/wrist_image`` from the wrist camera, ``observation/state`` float32
+    ``[T, 4]``), the Meta-World action actually executed (``action`` float32
     ``[T, 4]``, clipped, gripper +1 = close), ``reward``, ``language_instruction`` and the RLDS flags; the last step
     is terminal (the episode ended on success). Failed episodes are dropped; a fifth more goals than episodes are
     drawn to replace them, and a ``RuntimeError`` says so if that is not enough.
@@ -90,16 +92,18 @@ def expert_episodes(
     num_goals = num_episodes + max(5, num_episodes // 5)
     kept = 0
     with MetaWorldEnv(task, split="train", seed=seed, num_goals=num_goals, camera=camera, size=size,
-                      max_steps=max_steps) as env:
+                      max_steps=max_steps, wrist=wrist) as env:
         for goal in range(num_goals):
             if kept == num_episodes:
                 return
             obs = env.reset(goal)
-            images, states, actions, rewards = [], [], [], []
+            images, wrist_images, states, actions, rewards = [], [], [], [], []
             success = False
             for _ in range(env.max_steps):
                 action = expert.env_action(task, obs["sim_state"])
                 images.append(obs["image"])
+                if wrist:
+                    wrist_images.append(obs["image_wrist"])
                 states.append(obs["proprio"])
                 actions.append(action)
                 obs, reward, terminated, truncated, info = env.step(action)
@@ -111,9 +115,12 @@ def expert_episodes(
                 continue
             T = len(actions)
             kept += 1
+            observation = {"image": np.stack(images), "state": np.stack(states)}
+            if wrist:
+                observation["wrist_image"] = np.stack(wrist_images)
             yield {
                 "steps": {
-                    "observation": {"image": np.stack(images), "state": np.stack(states)},
+                    "observation": observation,
                     "action": np.stack(actions),
                     "language_instruction": np.array([env.instruction] * T),
                     "reward": np.asarray(rewards, dtype=np.float32),

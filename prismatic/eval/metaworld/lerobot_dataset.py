@@ -6,7 +6,8 @@ prismatic.eval.metaworld.lerobot_dataset --vla.data_mix metaworld_mt_lerobot``),
 ``metaworld_mt``. Its features are what :func:`prismatic.vla.datasets.lerobot.convert.rlds_to_lerobot` makes of
 ``metaworld_mt``, so a converted copy and a directly collected one read the same::
 
-    observation.images.image   video (AV1 by default) or PNG image, [size, size, 3]
+    observation.images.image        video (AV1 by default) or PNG image, [size, size, 3]; camera ``primary``
+    observation.images.wrist_image  the same from the wrist camera (``gripperPOV``); camera ``wrist``
     observation.state          float32 [4]  hand xyz, gripper opening
     action                     float32 [4]  xyz delta, gripper effort (+1 = close)
     next.reward, next.discount float32;  next.done bool;  the task text = the language instruction
@@ -31,6 +32,7 @@ from prismatic.vla.datasets.lerobot.config import register_lerobot_dataset
 
 DATASET_NAME = "metaworld_mt_lerobot"
 CAMERA = "observation.images.image"
+WRIST_CAMERA = "observation.images.wrist_image"
 FPS = 80  # the environments' render_fps (one frame per env step); only the timestamps depend on it
 
 
@@ -38,8 +40,11 @@ def to_lerobot_episode(episode: dict[str, Any]) -> dict[str, Any]:
     """An episode as :func:`~prismatic.eval.metaworld.experts.expert_episodes` yields it -> LeRobot features."""
     steps = episode["steps"]
     T = len(steps["action"])
+    frames = {CAMERA: steps["observation"]["image"]}  # uint8 frames or PNG bytes
+    if "wrist_image" in steps["observation"]:
+        frames[WRIST_CAMERA] = steps["observation"]["wrist_image"]
     return {
-        CAMERA: steps["observation"]["image"],  # uint8 frames or PNG bytes
+        **frames,
         "observation.state": np.asarray(steps["observation"]["state"], np.float32),
         "action": np.asarray(steps["action"], np.float32),
         "next.reward": np.asarray(steps.get("reward", np.zeros(T)), np.float32),
@@ -59,7 +64,8 @@ def write_lerobot(episodes: Iterable[dict[str, Any]], data_dir: str | os.PathLik
     from prismatic.vla.datasets.lerobot.writer import write_lerobot_dataset
 
     return write_lerobot_dataset((to_lerobot_episode(e) for e in episodes), Path(data_dir) / DATASET_NAME, fps=FPS,
-                                 version=version, video_codec=video_codec, cameras=[CAMERA], robot_type="sawyer",
+                                 version=version, video_codec=video_codec, cameras=[CAMERA, WRIST_CAMERA],
+                                 robot_type="sawyer",
                                  overwrite=overwrite, **writer_kwargs)
 
 
@@ -95,7 +101,7 @@ def collect_lerobot(out: str | Path, tasks: list[str], episodes_per_task: int, *
 register_lerobot_dataset(
     DATASET_NAME,
     root=DATASET_NAME,
-    cameras={"primary": CAMERA},
+    cameras={"primary": CAMERA, "wrist": WRIST_CAMERA},
     state=["observation.state"],
     state_encoding=DATASET_CONFIG["state_encoding"],
     action_encoding=DATASET_CONFIG["action_encoding"],

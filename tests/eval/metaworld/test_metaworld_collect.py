@@ -1,4 +1,5 @@
-"""prismatic.eval.metaworld.collect writes a real RLDS dataset that tfds and the registered transform read back."""
+"""prismatic.eval.metaworld.collect writes a real RLDS dataset (primary and wrist frames, state, actions) that tfds,
+the registered transform and the training pipeline read back."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 import tensorflow_datasets as tfds
 
 from prismatic.eval.metaworld.collect import collect
-from prismatic.eval.metaworld.dataset import DATASET_CONFIG, DATASET_NAME, metaworld_transform
+from prismatic.eval.metaworld.dataset import DATASET_CONFIG, DATASET_NAME, DATASET_VERSION, metaworld_transform
 from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS, from_env_action
 from prismatic.vla.datasets.rlds import reader
 from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS
@@ -43,17 +44,21 @@ def test_one_worker_writes_the_same_dataset_as_two(data_dir: Path, tmp_path: Pat
         assert len(a["steps"]) == len(b["steps"])
         for sa, sb in zip(a["steps"], b["steps"]):
             np.testing.assert_array_equal(sa["observation"]["image"], sb["observation"]["image"])
+            np.testing.assert_array_equal(sa["observation"]["wrist_image"], sb["observation"]["wrist_image"])
             np.testing.assert_array_equal(sa["action"], sb["action"])
 
 
 def test_dataset_reads_back_with_the_rlds_layout(data_dir: Path) -> None:
     builder = tfds.builder(DATASET_NAME, data_dir=str(data_dir))
-    assert str(builder.info.version) == "1.0.0" and builder.info.splits["train"].num_examples == 4
+    assert str(builder.info.version) == DATASET_VERSION == "1.1.0" and builder.info.splits["train"].num_examples == 4
     seen_tasks = []
     for episode in tfds.as_numpy(builder.as_dataset(split="train")):
         steps = list(episode["steps"])
         first, last = steps[0], steps[-1]
         assert first["observation"]["image"].shape == (128, 128, 3) and first["observation"]["image"].dtype == np.uint8
+        wrist = first["observation"]["wrist_image"]
+        assert wrist.shape == (128, 128, 3) and wrist.dtype == np.uint8
+        assert not np.array_equal(wrist, first["observation"]["image"])
         assert first["observation"]["state"].shape == (4,) and first["action"].shape == (4,)
         assert np.all(np.abs(np.stack([s["action"] for s in steps])) <= 1.0)
         assert first["is_first"] and last["is_last"] and last["is_terminal"] and not first["is_last"]
@@ -77,3 +82,19 @@ def test_registered_transform_gives_4d_actions_with_openvla_gripper(data_dir: Pa
         np.testing.assert_allclose(action, from_env_action(raw_action), atol=1e-6)
         assert traj["observation"]["proprio"].shape == (len(raw_action), 4)
         assert set(np.unique(action[:, 3])) <= {0.0, 0.5, 1.0}
+
+
+def test_pipeline_reads_the_wrist_frames_as_image_wrist(data_dir: Path, tmp_path: Path) -> None:
+    """The trainer's data stream with ``camera_views=(primary, wrist)``: camera ``wrist`` is the recorded
+    ``wrist_image`` (decoded, resized like the primary), ``proprio`` the normalized 4-D state."""
+    from prismatic.vla.datasets.datasets import RLDSDataset
+
+    assert DATASET_CONFIG["image_obs_keys"]["wrist"] == "wrist_image"
+    dataset = RLDSDataset(data_dir, DATASET_NAME, None, resize_resolution=(32, 32), shuffle_buffer_size=10,
+                          camera_views=("primary", "wrist"), statistics_cache_dir=tmp_path,
+                          traj_read_threads=1, traj_transform_threads=1, frame_transform_threads=1)
+    obs = next(iter(dataset))["observation"]
+    primary, wrist = obs["image_primary"], obs["image_wrist"]
+    assert primary.shape[-3:] == wrist.shape[-3:] == (32, 32, 3) and wrist.dtype == np.uint8
+    assert np.abs(primary.astype(int) - wrist.astype(int)).mean() > 10
+    assert obs["proprio"].shape[-1] == 4 and np.abs(obs["proprio"]).max() <= 1.0

@@ -39,6 +39,22 @@ def test_frames_are_upright_fast_and_right_with_several_envs() -> None:
         assert close._sim.model.vis.quality.shadowsize == 0 and close._sim.model.vis.quality.offsamples == 0
 
 
+def test_wrist_view_is_rendered_only_when_asked_and_shows_another_picture() -> None:
+    """``image_wrist``: same size and dtype as ``image``, a different picture (the hand-mounted ``gripperPOV``), and
+    drawing it leaves the primary frame as it was; without ``wrist=True`` there is no such key."""
+    with MetaWorldEnv("drawer-open-v3", split="eval", num_goals=1) as plain:
+        assert "image_wrist" not in plain.reset(0)
+    with MetaWorldEnv("drawer-open-v3", split="eval", num_goals=1, wrist=True) as env:
+        obs = env.reset(0)
+        primary, wrist = obs["image"], obs["image_wrist"]
+        assert wrist.shape == primary.shape == (128, 128, 3) and wrist.dtype == np.uint8
+        assert np.abs(wrist.astype(int) - primary.astype(int)).mean() > 20 and wrist.std() > 10  # not blank
+        assert np.array_equal(env.render(), primary) and np.array_equal(env.render_wrist(), wrist)
+        moved = env.step(np.array([0.0, 1.0, 0.0, 0.0]))[0]["image_wrist"]
+        assert not np.array_equal(moved, wrist)  # the camera moves with the hand
+    assert mw_env.WRIST_CAMERA == "gripperPOV"
+
+
 def test_expert_solves_reach() -> None:
     expert = ExpertPolicy()
     with MetaWorldEnv("reach-v3", split="eval", num_goals=1) as env:

@@ -50,13 +50,14 @@ def test_lerobot_copy_reads_like_the_rlds_copy(data_dir: Path) -> None:
         np.testing.assert_array_equal(a["observation"]["proprio"], b["observation"]["proprio"])
         assert set(b["action"][:, 3]) <= {0.0, 0.5, 1.0}  # the OpenVLA gripper, from the same transform
         assert b["language_instruction"][0].decode() == TASK_INSTRUCTIONS[TASK]
-        fa = np.stack([np.asarray(Image.open(io.BytesIO(x))) for x in a["observation"]["image_primary"]])
-        fb = np.stack([np.asarray(Image.open(io.BytesIO(x))) for x in b["observation"]["image_primary"]])
-        assert fa.shape == fb.shape == (len(a["action"]), 64, 64, 3)
-        err = np.abs(fa.astype(int) - fb.astype(int)).mean()
-        # yuv420p's chroma subsampling alone costs 2.7 grey levels on these textured 64-px frames (a lossless
-        # yuv420p h264 gives 3.1); AV1 at crf 30 adds about 1.3
-        assert err < 5.0, err
+        for camera in ("image_primary", "image_wrist"):
+            fa = np.stack([np.asarray(Image.open(io.BytesIO(x))) for x in a["observation"][camera]])
+            fb = np.stack([np.asarray(Image.open(io.BytesIO(x))) for x in b["observation"][camera]])
+            assert fa.shape == fb.shape == (len(a["action"]), 64, 64, 3)
+            err = np.abs(fa.astype(int) - fb.astype(int)).mean()
+            # yuv420p's chroma subsampling alone costs 2.7 grey levels on these textured 64-px frames (a lossless
+            # yuv420p h264 gives 3.1); AV1 at crf 30 adds about 1.3
+            assert err < 5.0, (camera, err)
 
 
 def test_collection_writes_lerobot(tmp_path: Path) -> None:
@@ -67,4 +68,5 @@ def test_collection_writes_lerobot(tmp_path: Path) -> None:
 
     meta = load_meta(tmp_path / lerobot_dataset.DATASET_NAME)
     assert meta.version == "v2.1" and meta.episodes[0].length == stats[TASK]["steps"]
-    assert meta.features[lerobot_dataset.CAMERA]["info"]["video.codec"] == "h264"
+    for camera in (lerobot_dataset.CAMERA, lerobot_dataset.WRIST_CAMERA):
+        assert meta.features[camera]["info"]["video.codec"] == "h264"
