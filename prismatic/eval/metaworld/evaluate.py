@@ -2,13 +2,17 @@
 
 Policy protocol: any object with ::
 
-    act_batch(images: list[np.ndarray], instructions: list[str]) -> np.ndarray   # [B, 4]
+    act_batch(images: list[np.ndarray], instructions: list[str]) -> np.ndarray   # [B, 4] or chunks [B, K, 4]
 
 where ``images`` are upright uint8 ``[H, W, 3]`` frames and the actions follow the dataset convention (xyz delta in
 [-1, 1], gripper 1 = open, 0 = closed); the harness converts them with :func:`~.env.to_env_action`. An in-process
-VLA wrapper and a remote client of the policy server both fit. A policy that needs Meta-World's simulator state
-(the scripted expert baseline) sets ``needs_sim_state = True`` and is called with ``sim_states=`` (float64
-``[B, 39]``) as well.
+VLA wrapper and a remote client of the policy server both fit (:mod:`prismatic.eval.policies`). Optional inputs
+are asked for with attributes, and only then rendered and passed as keyword arguments:
+
+- ``needs_wrist = True``: ``wrist_images=`` (uint8 ``[H, W, 3]`` frames of the wrist camera, one per image;
+  rendering them costs as much as the primary frames, so they are drawn only for a policy that asks);
+- ``needs_proprio = True``: ``proprios=`` (float32 ``[B, 4]``, the raw state: hand xyz, gripper opening);
+- ``needs_sim_state = True`` (the scripted expert baseline): ``sim_states=`` (float64 ``[B, 39]``).
 
 The harness keeps ``n_parallel_envs`` episodes running in lockstep and calls the policy once per step for all of
 them (policy inference is the slow part); a finished episode's slot immediately starts the next one, across task
@@ -37,9 +41,14 @@ GIF_FRAME_MS = 40
 
 
 class BatchPolicy(Protocol):
-    """What :func:`evaluate` needs of a policy (see the module docstring)."""
+    """What :func:`evaluate` needs of a policy (see the module docstring for the optional inputs)."""
 
-    def act_batch(self, images: list[np.ndarray], instructions: list[str]) -> np.ndarray: ...
+    def act_batch(self, images: list[np.ndarray], instructions: list[str], **inputs: Any) -> np.ndarray: ...
+
+
+def _needs(policy: Any, what: str) -> bool:
+    """Whether ``policy`` asks for input ``what`` (``wrist``, ``proprio``, ``sim_state``)."""
+    return bool(getattr(policy, f"needs_{what}", False))
 
 
 @dataclass
@@ -58,17 +67,27 @@ class _Episode:
 
 def _act(policy: BatchPolicy, observations: list[dict[str, np.ndarray]], instructions: list[str]) -> np.ndarray:
     images = [o["image"] for o in observations]
-    if getattr(policy, "needs_sim_state", False):
-        actions = policy.act_batch(images, instructions, sim_states=np.stack([o["sim_state"] for o in observations]))
-    else:
-        actions = policy.act_batch(images, instructions)
-    actions = np.asarray(actions, dtype=np.float32)
+    inputs: dict[str, Any] = {}
+    if _needs(policy, "wrist"):
+        inputs["wrist_images"] = [o["image_wrist"] for o in observations]
+    if _needs(policy, "proprio"):
+        inputs["proprios"] = np.stack([o["proprio"] for o in observations])
+    if _needs(policy, "sim_state"):
+        inputs["sim_states"] = np.stack([o["sim_state"] for o in observations])
+    actions = np.asarray(policy.act_batch(images, instructions, **inputs), dtype=np.float32)
     if actions.ndim == 2:
         actions = actions[:, None]  # one action per query: a chunk of one
     if actions.ndim != 3 or actions.shape[0] != len(images) or actions.shape[2] != 4 or not np.all(np.isfinite(actions)):
         raise ValueError(f"the policy must return finite actions of shape {(len(images), 4)} or {(len(images), 'K', 4)}"
                          f" (chunks); got {actions.shape}")
     return actions
+
+
+def _video_frame(obs: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The primary frame, with the wrist frame to its right when the observation has one."""
+    if "image_wrist" in obs:
+        return np.concatenate([obs["image"], obs["image_wrist"]], axis=1)
+    return obs["image"]
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, frame_ms: int = GIF_FRAME_MS) -> Path:
@@ -114,9 +133,11 @@ def evaluate(
 
     ``stderr`` is the binomial standard error of a task's rate; the mean's is ``sqrt(sum stderr^2) / #tasks``.
     A policy that answers chunks ``[B, K, 4]`` has the first ``execute_steps`` (default: all ``K``) actions of each
-    chunk executed open-loop before the episode queries it again.
+    chunk executed open-loop before the episode queries it again. For a policy that sees the wrist camera
+    (``needs_wrist``), the envs render it too and the videos show it to the right of the primary view.
     """
     tasks = list(tasks)
+    wrist = _needs(policy, "wrist")
     instructions = {task: instruction_for(task) for task in tasks}
     queue = deque((task, i) for task in tasks for i in range(episodes_per_task))
     outcomes: dict[str, list[dict[str, Any]]] = {task: [] for task in tasks}
@@ -140,12 +161,12 @@ def evaluate(
                 env.close()
             env = envs[slot] = MetaWorldEnv(
                 task, split="eval", seed=seed, num_goals=episodes_per_task, camera=camera, size=size,
-                max_steps=max_steps,
+                max_steps=max_steps, wrist=wrist,
             )
             limits[task] = env.max_steps
         obs = env.reset(goal_index=index)
         record = video_dir is not None and min(saved[task].values()) < videos_per_task
-        running[slot] = _Episode(task, index, obs, [obs["image"]] if record else None)
+        running[slot] = _Episode(task, index, obs, [_video_frame(obs)] if record else None)
 
     def finish(episode: _Episode, success: bool) -> None:
         outcomes[episode.task].append(
@@ -178,7 +199,7 @@ def evaluate(
                 episode.obs, episode.length = obs, episode.length + 1
                 episode.rewards.append(reward)
                 if episode.frames is not None:
-                    episode.frames.append(obs["image"])
+                    episode.frames.append(_video_frame(obs))
                 if terminated or truncated:
                     episode.pending.clear()
                     finish(episode, bool(info["success"]))

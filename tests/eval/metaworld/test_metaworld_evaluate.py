@@ -1,4 +1,5 @@
-"""The evaluation harness: batched held-out episodes, baselines, videos, results JSON, table, training curves."""
+"""The evaluation harness: batched held-out episodes, baselines, videos, results JSON, table, training curves, and
+the optional inputs (wrist frames, robot state) passed only to a policy that asks for them."""
 
 from __future__ import annotations
 
@@ -46,6 +47,52 @@ def test_expert_succeeds_and_random_fails_with_videos_and_json(tmp_path: Path) -
 
     table = format_results_table({"expert": expert, "random": random})
     assert "| task | expert | random |" in table and "reach-v3" in table and "100%" in table and "**mean**" in table
+
+
+class _CountingPolicy:
+    """Answers ``K``-step chunks of zeros and records what each call was given; asks for the inputs it is told to."""
+
+    def __init__(self, needs_wrist: bool = False, needs_proprio: bool = False, chunk: int = 1) -> None:
+        self.needs_wrist, self.needs_proprio, self.chunk = needs_wrist, needs_proprio, chunk
+        self.calls: list[dict] = []
+
+    def act_batch(self, images: list[np.ndarray], instructions: list[str], **inputs) -> np.ndarray:
+        self.calls.append({"images": images, **inputs})
+        actions = np.zeros((len(images), self.chunk, 4), np.float32)
+        return actions[:, 0] if self.chunk == 1 else actions
+
+
+def test_wrist_frames_and_states_go_only_to_a_policy_that_asks() -> None:
+    plain = _CountingPolicy()
+    evaluate(plain, ["reach-v3"], episodes_per_task=2, max_steps=3, n_parallel_envs=2, progress=False)
+    assert len(plain.calls) == 3 and all(set(c) == {"images"} for c in plain.calls)
+
+    both = _CountingPolicy(needs_wrist=True, needs_proprio=True)
+    evaluate(both, ["reach-v3"], episodes_per_task=2, max_steps=3, n_parallel_envs=2, progress=False)
+    assert len(both.calls) == 3
+    for call in both.calls:
+        assert set(call) == {"images", "wrist_images", "proprios"}
+        assert len(call["wrist_images"]) == len(call["images"]) == 2
+        for image, wrist in zip(call["images"], call["wrist_images"]):
+            assert wrist.shape == image.shape == (128, 128, 3) and wrist.dtype == np.uint8
+            assert not np.array_equal(wrist, image)
+        assert call["proprios"].shape == (2, 4) and call["proprios"].dtype == np.float32
+    first, last = both.calls[0]["proprios"], both.calls[-1]["proprios"]
+    assert np.all((first[:, 3] >= 0) & (first[:, 3] <= 1)) and not np.array_equal(first, last)  # the state moves
+
+    only_state = _CountingPolicy(needs_proprio=True)
+    evaluate(only_state, ["reach-v3"], episodes_per_task=1, max_steps=2, n_parallel_envs=1, progress=False)
+    assert all(set(c) == {"images", "proprios"} for c in only_state.calls)
+
+
+def test_chunks_with_the_optional_inputs_run_open_loop(tmp_path: Path) -> None:
+    """4-action chunks, 2 executed per query: a 5-step episode asks 3 times, with the wrist view in the video."""
+    policy = _CountingPolicy(needs_wrist=True, needs_proprio=True, chunk=4)
+    result = evaluate(policy, ["reach-v3"], episodes_per_task=1, max_steps=5, n_parallel_envs=1, progress=False,
+                      execute_steps=2, video_dir=tmp_path)
+    assert len(policy.calls) == 3 and result["tasks"]["reach-v3"]["mean_episode_length"] == 5
+    (gif,) = map(Path, result["tasks"]["reach-v3"]["videos"])
+    assert Image.open(gif).size == (256, 128)  # the primary view, the wrist view to its right
 
 
 def test_plot_training_curves(tmp_path: Path) -> None:
