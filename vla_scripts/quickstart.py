@@ -1,17 +1,26 @@
 """The main job on its embedded tiny default: a tiny VLA learns Meta-World tasks from pixels and language.
 
-    python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick]
+    python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
+        [--head tokens|l1 --action-chunk K --execute-steps E] [--wrist] [--proprio]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
-   RLDS dataset with tensorflow-datasets (``OUT/data/metaworld_mt``);
+   RLDS dataset with tensorflow-datasets (``OUT/data/metaworld_mt``: primary and wrist frames, state, actions);
 2. trains the tiny fused DINO+SigLIP-style VLA ``tiny+mx-metaworld`` on it with ``vla_scripts/train.py`` (the same
-   FSDP entrypoint as the 7B runs), which exports it in the released HF layout (``OUT/runs/metaworld/hf``);
+   FSDP entrypoint as the 7B runs), which exports it in the released HF layout (``OUT/runs/<run>/hf``);
 3. evaluates it closed-loop on held-out goals through ``predict_action`` (or, with ``--serve``, through the policy
    server and ``PolicyClient`` as a robot would), beside the scripted expert and a random policy;
-4. prints the success table and writes ``OUT/results.json``, ``OUT/training_curves.png`` and rollout GIFs.
+4. prints the success table and writes ``OUT/results_<variant>.json`` (and a copy as ``OUT/results.json``),
+   ``OUT/training_curves.png`` and rollout GIFs.
 
-Each stage reuses what a previous run of the same ``--out`` finished (the dataset, the trained run), so an
-interrupted quick start resumes. ``--quick`` is the plumbing check CI runs: a few training steps, two episodes.
+The variant (:mod:`prismatic.eval.metaworld.variants`) names the run and its outputs: the default (tokens head,
+K=1, third-person camera) is ``metaworld``; ``--head l1 --action-chunk 8 --execute-steps 4 --wrist --proprio``
+trains ``runs/metaworld-l1-k8-wrist-proprio`` (with ``--vla.camera_views '[primary, wrist]' --vla.proprio_dim 4``)
+and writes ``results_metaworld-l1-k8-x4-wrist-proprio.json``, so variants on one ``--out`` share the
+demonstrations and the held-out goals without overwriting each other's results.
+
+Each stage reuses what a previous run of the same ``--out`` finished (the dataset, the trained run, the baselines
+on the same goals), and resumes a half-finished training run from its last checkpoint, so an interrupted quick start
+resumes. ``--quick`` is the plumbing check CI runs: a few training steps, two episodes.
 """
 
 from __future__ import annotations
@@ -24,6 +33,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any, Optional
+
+from prismatic.eval.metaworld.variants import Variant
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
@@ -50,40 +62,67 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--action-chunk", type=int, default=1, help="actions per query (K)")
     parser.add_argument("--execute-steps", type=int, default=None,
                         help="actions of each chunk executed open-loop before re-querying (default: all K)")
+    parser.add_argument("--wrist", action="store_true",
+                        help="the model also sees the wrist camera (--vla.camera_views '[primary, wrist]')")
+    parser.add_argument("--proprio", action="store_true",
+                        help="the model also reads the 4-D robot state (--vla.proprio_dim 4)")
     args = parser.parse_args(argv)
-    if args.execute_steps is not None and not 1 <= args.execute_steps <= args.action_chunk:
-        parser.error(f"--execute-steps must be between 1 and --action-chunk={args.action_chunk}")
+    try:
+        args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio)
+    except ValueError as e:
+        parser.error(str(e))
     if args.quick:
         args.episodes_per_task, args.eval_episodes, args.train_steps = 4, 2, args.train_steps or 3
         args.eval_max_steps = args.eval_max_steps or 20
     return args
 
 
-def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int, seed: int) -> None:
-    if (data_dir / "metaworld_mt").is_dir():
-        print(f"[1/4] reusing the demonstrations in {data_dir / 'metaworld_mt'}")
-        return
+def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int, seed: int) -> Optional[float]:
+    """Collect the demonstrations unless this version of them is there; returns the minutes spent (``None``: reused).
+
+    An older version (1.0.0: no wrist frames) is left in place, untouched and no longer read: the pipeline reads
+    the newest version in ``metaworld_mt/``, and the new one holds the same episodes plus the wrist frames.
+    """
+    from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION
+
+    dataset_dir = data_dir / DATASET_NAME
+    if (dataset_dir / DATASET_VERSION / "dataset_info.json").is_file():
+        print(f"[1/4] reusing the demonstrations in {dataset_dir / DATASET_VERSION}")
+        return None
+    old = sorted(info.parent.name for info in dataset_dir.glob("*/dataset_info.json"))
+    if old:
+        print(f"[1/4] {dataset_dir} holds version {', '.join(old)} of the demonstrations, written before version "
+              f"{DATASET_VERSION} added the wrist camera: collecting {DATASET_VERSION} beside it (the old version is "
+              f"kept but no longer read; delete {dataset_dir / old[0]} to free the space). Runs already trained "
+              f"in {data_dir.parent / 'runs'} are reused as they are: the primary frames, states and actions of "
+              f"the two versions are the same.")
     print(f"[1/4] collecting {episodes_per_task} expert demonstrations per task: {', '.join(tasks)}")
     from prismatic.eval.metaworld.collect import collect
 
+    start = time.perf_counter()
     collect(data_dir, tasks, episodes_per_task, seed=seed)
+    return (time.perf_counter() - start) / 60
 
 
-def run_name(head: str, chunk: int) -> str:
-    return "metaworld" if (head, chunk) == ("tokens", 1) else f"metaworld-{head}-k{chunk}"
+def training_loop_minutes(metrics_jsonl: Path) -> float:
+    """Minutes the training loop ran (the sum of the logged step times): the same whether the run was trained in
+    one go, resumed after an interruption (the trainer truncates the log to the checkpoint's step) or reused."""
+    rows = [json.loads(line) for line in metrics_jsonl.read_text().splitlines() if line.strip()]
+    return sum(r["step_time"] for r in rows if "step_time" in r) / 60
 
 
-def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, head: str = "tokens", chunk: int = 1
-              ) -> tuple[Path, float]:
-    """Run ``vla_scripts/train.py`` as a user would; returns the run directory and training minutes."""
-    run_dir = run_root / run_name(head, chunk)
+def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, variant: Variant = Variant()
+              ) -> tuple[Path, float, Optional[float]]:
+    """Run ``vla_scripts/train.py`` as a user would (resuming from the last checkpoint of a half-finished run);
+    returns the run directory, the training loop's minutes and the wall minutes of this call's training process
+    (``None`` when a finished run was reused)."""
+    run_dir = run_root / variant.run_name
     if (run_dir / "hf" / "config.json").is_file():
         print(f"[2/4] reusing the trained VLA in {run_dir / 'hf'}")
-        rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-        return run_dir, sum(r["step_time"] for r in rows) / 60
+        return run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), None
     cmd = [sys.executable, str(ROOT / "vla_scripts/train.py"), "--vla.type", VLA_TYPE, "--data_root_dir", str(data_dir),
            "--run_root_dir", str(run_root), "--run_id", run_dir.name, "--dataset_modules", f"[{DATASET_MODULE}]",
-           "--vla.action_head", head, "--vla.action_chunk", str(chunk), "--vla.action_dim", "4",
+           *variant.train_args(), "--vla.action_dim", "4",
            "--wandb", "false", "--data_threads", "2", "--export_dtype", "fp32"]  # evaluated in fp32 on the CPU
     if train_steps is not None:
         cmd += ["--vla.max_steps", str(train_steps)]
@@ -92,7 +131,27 @@ def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, head: str
     print("[2/4] training:", " ".join(cmd[1:]))
     start = time.perf_counter()
     subprocess.run(cmd, check=True)
-    return run_dir, (time.perf_counter() - start) / 60
+    return run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), (time.perf_counter() - start) / 60
+
+
+def baselines(out: Path, tasks: list[str], episodes: int, max_steps: Optional[int], seed: int) -> dict[str, Any]:
+    """The scripted expert's and a random policy's results on the held-out goals, reused from ``OUT/baselines.json``
+    when it was written for the same tasks, episodes, step limit and seed (they do not depend on the VLA)."""
+    from prismatic.eval.metaworld.evaluate import evaluate
+    from prismatic.eval.metaworld.experts import ExpertPolicy, RandomPolicy
+
+    key = {"tasks": tasks, "episodes": episodes, "max_steps": max_steps, "seed": seed}
+    path = out / "baselines.json"
+    if path.is_file():
+        cached = json.loads(path.read_text())
+        if cached.get("key") == key:
+            print("[4/4] baselines: reusing the scripted expert's and the random policy's results on these goals")
+            return cached["results"]
+    print("[4/4] baselines: the scripted expert and a random policy")
+    results = {"expert": evaluate(ExpertPolicy(), tasks, episodes, max_steps, seed=seed, progress=False),
+               "random": evaluate(RandomPolicy(seed), tasks, episodes, max_steps, seed=seed, progress=False)}
+    path.write_text(json.dumps({"key": key, "results": results}, indent=2) + "\n")
+    return results
 
 
 def _free_port() -> int:
@@ -123,7 +182,9 @@ def start_server(checkpoint: Path) -> tuple[subprocess.Popen, str]:
 
 
 def main(argv: list[str] | None = None) -> dict:
+    start = time.perf_counter()
     args = parse_args(argv)
+    variant: Variant = args.variant
     os.environ.setdefault("WANDB_MODE", "disabled")
     # TensorFlow's start-up notices and tf.data's "element sat unconsumed" warnings (the prefetch buffer is full
     # because the model step is the bottleneck, as it should be) would bury the progress bars; errors still show
@@ -133,11 +194,10 @@ def main(argv: list[str] | None = None) -> dict:
     from prismatic.eval.metaworld.env import ensure_headless_gl
 
     ensure_headless_gl()  # fail now, naming the package to install, not after training
-    collect_demonstrations(out / "data", tasks, args.episodes_per_task, args.seed)
-    run_dir, train_minutes = train_vla(out / "data", out / "runs", args.train_steps, args.head, args.action_chunk)
+    collect_minutes = collect_demonstrations(out / "data", tasks, args.episodes_per_task, args.seed)
+    run_dir, train_minutes, train_wall_minutes = train_vla(out / "data", out / "runs", args.train_steps, variant)
 
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
-    from prismatic.eval.metaworld.experts import ExpertPolicy, RandomPolicy
     from prismatic.eval.policies import InProcessPolicy, RemotePolicy
     from prismatic.models.checkpoint import load_checkpoint
 
@@ -150,43 +210,55 @@ def main(argv: list[str] | None = None) -> dict:
         else:
             model, processor = load_checkpoint(run_dir / "hf")
             policy, how = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY), "in-process predict_action"
-        print(f"[3/4] evaluating the VLA ({how}) on {args.eval_episodes} held-out goals per task")
-        default = run_dir.name == "metaworld"  # the default run keeps the paths of the first release
+        print(f"[3/4] evaluating the VLA {variant.name} ({how}) on {args.eval_episodes} held-out goals per task")
+        default = variant.is_default  # the default run keeps the paths of the first release
         vla = evaluate(policy, tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed,
-                       video_dir=out / "videos" if default else out / "videos" / run_dir.name,
-                       results_path=out / ("eval_vla.json" if default else f"eval_{run_dir.name}.json"),
-                       execute_steps=args.execute_steps)
+                       video_dir=out / "videos" if default else out / "videos" / variant.name,
+                       results_path=out / ("eval_vla.json" if default else f"eval_{variant.name}.json"),
+                       execute_steps=variant.execute_steps)
     finally:
         if server is not None:
             server.terminate()
             server.wait(timeout=30)
-    print("[4/4] baselines: the scripted expert and a random policy")
-    expert = evaluate(ExpertPolicy(), tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed, progress=False)
-    random_policy = evaluate(RandomPolicy(args.seed), tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed,
-                             progress=False)
-    plot_training_curves(run_dir / "metrics.jsonl", out / "training_curves.png")
+    base = baselines(out, tasks, args.eval_episodes, args.eval_max_steps, args.seed)
+    curves = out / ("training_curves.png" if variant.is_default else f"training_curves_{run_dir.name}.png")
+    plot_training_curves(run_dir / "metrics.jsonl", curves)
 
     results = {
+        "variant": variant.name,
         "tasks": {t: {"success_rate": r["success_rate"], "stderr": r["stderr"], "episodes": r["episodes"],
                       "mean_episode_length": r["mean_episode_length"], "videos": r["videos"]}
                   for t, r in vla["tasks"].items()},
         "mean_success_rate": vla["mean_success_rate"],
         "mean_success_stderr": vla["mean_success_stderr"],
+        "seed": args.seed,
+        # the training loop's minutes (logged step times; the same for a resumed or reused run), the training
+        # process's wall minutes in this call (start-up, statistics and export included; None when reused), the
+        # demonstrations' minutes (None when reused) and this whole call's
         "train_minutes": train_minutes,
-        "baselines": {"expert": {"mean_success_rate": expert["mean_success_rate"],
-                                 "tasks": {t: r["success_rate"] for t, r in expert["tasks"].items()}},
-                      "random": {"mean_success_rate": random_policy["mean_success_rate"],
-                                 "tasks": {t: r["success_rate"] for t, r in random_policy["tasks"].items()}}},
+        "train_wall_minutes": train_wall_minutes,
+        "collect_minutes": collect_minutes,
+        "baselines": {name: {"mean_success_rate": r["mean_success_rate"],
+                             "tasks": {t: e["success_rate"] for t, e in r["tasks"].items()}}
+                      for name, r in base.items()},
         "policy": how,
-        "head": args.head,
-        "action_chunk": args.action_chunk,
-        "execute_steps": args.execute_steps,
+        "head": variant.head,
+        "action_chunk": variant.chunk,
+        "execute_steps": variant.execute_steps,
+        "inputs": variant.inputs,
         "checkpoint": str(run_dir / "hf"),
+        "settings": {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "eval_episodes": args.eval_episodes,
+                     "train_steps": args.train_steps, "eval_max_steps": args.eval_max_steps, "quick": args.quick},
     }
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    results["end_to_end_minutes"] = (time.perf_counter() - start) / 60
+    text = json.dumps(results, indent=2) + "\n"
+    (out / f"results_{variant.name}.json").write_text(text)
+    (out / "results.json").write_text(text)  # the latest run's, where the first release wrote it
     print()
-    print(format_results_table({"tiny VLA": vla, "scripted expert": expert, "random": random_policy}))
-    print(f"\ntraining: {train_minutes:.1f} min; results, curves and rollout GIFs in {out}")
+    print(format_results_table({f"tiny VLA ({variant.name})": vla, "scripted expert": base["expert"],
+                                "random": base["random"]}))
+    print(f"\ntraining: {train_minutes:.1f} min; end to end: {results['end_to_end_minutes']:.1f} min; results, curves "
+          f"and rollout GIFs in {out}")
     return results
 
 

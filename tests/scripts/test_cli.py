@@ -28,6 +28,7 @@ HELP = {
     "scripts/make_tiny_rlds.py": "--size",
     "scripts/make_tiny_tokenizer.py": "--vocab-size",
     "scripts/merge_lora.py": "--base",
+    "scripts/run_metaworld_experiments.py": "--phase",
     "vla_scripts/deploy.py": "--openvla_path",
     "vla_scripts/quickstart.py": "--policy-url",
 }

@@ -1,0 +1,310 @@
+"""An unattended, restartable runner of Meta-World quick-start variants on several seeds, and their results table.
+
+Command line: ``scripts/run_metaworld_experiments.py``. Each (variant, seed) is one quick start (``--out
+OUT/seed<S> --seed S`` plus the variant's flags, :class:`~.variants.Variant`) in its own process, logged to
+``OUT/logs/<variant>_seed<S>.log``. All variants of a seed share ``OUT/seed<S>``: the demonstrations
+(``OUT/seed<S>/data``, collected by the first variant to run), the held-out goals and the baselines; each trains
+its own ``runs/<run>`` and writes its own ``results_<variant>.json``. After a successful quick start the runner
+times the trained checkpoint (:mod:`prismatic.bench.policy_speed`: actions per second at batch 1 and 8, one torch
+thread) and writes the record ``OUT/records/<variant>_seed<S>.json``::
+
+    {"status": "ok" | "failed", "variant", "seed", "phase", "head", "action_chunk", "execute_steps", "inputs",
+     "results": the quick start's results JSON, "speed": policy_speed's result, "wall_minutes", "log",
+     "stage" and "error" (failed only), "finished_at"}
+
+Restarting is safe and cheap: a (variant, seed) whose record says ``ok`` is skipped; one whose quick start had
+finished (its results file exists) is only timed; a half-trained run resumes from its last checkpoint (the quick
+start passes ``--resume``); collected demonstrations are reused. A failure (non-zero exit, time-out, failed timing)
+is recorded with the tail of its log and the runner goes on with the next; the next start retries it. A lock
+(``OUT/runner.lock``) keeps two runners off one folder, and ``OUT/runner_settings.json`` keeps a folder to one set
+of quick-start settings (so ``--quick`` numbers never land in a table of full runs). After every (variant, seed)
+the table ``OUT/table_<phase>.md`` is rewritten from the records, so it is current even while the runner works.
+
+Phases follow the seed protocol of ``docs/results.md``: ``validation`` runs on seeds 100-102 only (every choice
+is made there; one seed per variant is the default), ``test`` on seeds 0-2 only (the chosen configuration, reported
+as it comes out).
+"""
+
+from __future__ import annotations
+
+import datetime
+import fcntl
+import json
+import os
+import signal
+import subprocess
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
+
+from prismatic.eval.metaworld.variants import Variant
+
+VALIDATION_SEEDS = (100, 101, 102)
+TEST_SEEDS = (0, 1, 2)
+PHASE_SEEDS = {"validation": VALIDATION_SEEDS, "test": TEST_SEEDS}
+#: The validation grid: heads {tokens K=1, l1 K=8 executing 4} x inputs {third-person, +wrist, +wrist +proprio}.
+VALIDATION_HEADS = (Variant("tokens", 1), Variant("l1", 8, 4))
+VALIDATION_INPUTS = ((False, False), (True, False), (True, True))
+DEFAULT_TIMEOUT_H = 4.0  # one variant: about 25-40 min on 2 cores; a hang is killed after this
+LOG_TAIL_CHARS = 3000
+
+Measure = Callable[[Path, Variant], dict]
+
+
+def validation_grid() -> list[Variant]:
+    """The six validation variants, tokens head first."""
+    return [Variant(h.head, h.chunk, h.execute_steps, wrist, proprio)
+            for h in VALIDATION_HEADS for wrist, proprio in VALIDATION_INPUTS]
+
+
+def check_seeds(phase: str, seeds: Sequence[int]) -> None:
+    """A ``ValueError`` unless every seed belongs to ``phase`` (validation: 100-102, test: 0-2)."""
+    if phase not in PHASE_SEEDS:
+        raise ValueError(f"unknown phase {phase!r}; use one of {sorted(PHASE_SEEDS)}")
+    wrong = [s for s in seeds if s not in PHASE_SEEDS[phase]]
+    if wrong or not seeds:
+        raise ValueError(f"the {phase} phase runs on seeds {list(PHASE_SEEDS[phase])} only (docs/results.md), got "
+                         f"{list(seeds)}")
+
+
+def default_measure(checkpoint: Path, variant: Variant) -> dict:
+    """Actions per second of ``checkpoint`` at batch 1 and 8, one torch thread, in a fresh process."""
+    from prismatic.bench.policy_speed import measure_in_subprocess
+
+    return measure_in_subprocess(checkpoint, batch_sizes=[1, 8], threads=1,
+                                 executed_per_query=variant.execute_steps or variant.chunk)
+
+
+class _Log:
+    """Lines with a time stamp, to ``OUT/runner.log`` and to stdout."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __call__(self, message: str) -> None:
+        line = f"{datetime.datetime.now().isoformat(timespec='seconds')} {message}"
+        print(line, flush=True)
+        with open(self.path, "a") as f:
+            f.write(line + "\n")
+
+
+@contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """Hold ``OUT/runner.lock`` (released by the kernel if this process dies)."""
+    with open(out / "runner.lock", "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            raise RuntimeError(f"another runner is working in {out} (pid {lock.read().strip() or '?'}); wait for it "
+                               f"or use another --out") from None
+        lock.truncate(0)
+        lock.write(str(os.getpid()))
+        lock.flush()
+        yield
+
+
+def _check_settings(out: Path, quickstart_args: Sequence[str]) -> None:
+    """Keep ``out`` to one set of quick-start settings: a first run records them, later runs must match."""
+    path = out / "runner_settings.json"
+    settings = {"quickstart_args": list(quickstart_args)}
+    if not path.is_file():
+        path.write_text(json.dumps(settings, indent=2) + "\n")
+        return
+    recorded = json.loads(path.read_text())
+    if recorded != settings:
+        raise ValueError(f"{out} holds runs made with quick-start settings {recorded['quickstart_args']}, not "
+                         f"{list(quickstart_args)}: their demonstrations and results would be mixed up; use another "
+                         f"--out (or delete {path} if the settings differ only in form)")
+
+
+def _run_logged(cmd: Sequence[str], log_path: Path, timeout_s: float) -> int:
+    """Run ``cmd`` in its own process group with stdout and stderr appended to ``log_path``; its exit code, or
+    ``-9`` after killing the whole group (the trainer and server it started included) on time-out or interrupt."""
+    with open(log_path, "a") as log:
+        log.write(f"\n=== {datetime.datetime.now().isoformat(timespec='seconds')}: {' '.join(cmd)}\n")
+        log.flush()
+        proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            return proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            _kill_group(proc)
+            log.write(f"\n=== killed after {timeout_s / 3600:.1f} h\n")
+            return -9
+        except BaseException:  # KeyboardInterrupt / SIGTERM of the runner: take the children down too
+            _kill_group(proc)
+            raise
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    for sig, wait in ((signal.SIGTERM, 30), (signal.SIGKILL, 10)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=wait)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _tail(path: Path, chars: int = LOG_TAIL_CHARS) -> str:
+    try:
+        return path.read_text(errors="replace")[-chars:]
+    except OSError:
+        return ""
+
+
+def _write_json(path: Path, data: Mapping[str, Any]) -> None:
+    """Write atomically (a record is never half-written, even if the runner is killed mid-write)."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def record_path(out: Path, variant: Variant, seed: int) -> Path:
+    return out / "records" / f"{variant.name}_seed{seed}.json"
+
+
+def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequence[str],
+            quickstart_args: Sequence[str] = (), measure: Measure = default_measure,
+            timeout_s: float = DEFAULT_TIMEOUT_H * 3600, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run (or finish) one (variant, seed) and write its record; see the module docstring. Never raises for a
+    failure of the variant itself: the record says what failed."""
+    start = time.perf_counter()
+    seed_dir = out / f"seed{seed}"
+    log_path = out / "logs" / f"{variant.name}_seed{seed}.log"
+    results_path = seed_dir / f"results_{variant.name}.json"
+    record: dict[str, Any] = {"variant": variant.name, "seed": seed, "phase": phase, "head": variant.head,
+                              "action_chunk": variant.chunk, "execute_steps": variant.execute_steps,
+                              "inputs": variant.inputs, "quickstart_args": list(quickstart_args), "log": str(log_path)}
+
+    def failed(stage: str, error: str) -> dict[str, Any]:
+        record.update(status="failed", stage=stage, error=error, log_tail=_tail(log_path),
+                      wall_minutes=(time.perf_counter() - start) / 60,
+                      finished_at=datetime.datetime.now().isoformat(timespec="seconds"))
+        _write_json(record_path(out, variant, seed), record)
+        log(f"FAILED {variant.name} seed {seed} ({stage}): {error}; see {log_path}")
+        return record
+
+    if results_path.is_file():
+        log(f"{variant.name} seed {seed}: the quick start had finished ({results_path.name}); timing it")
+    else:
+        seed_dir.mkdir(parents=True, exist_ok=True)
+        cmd = [*quickstart, "--out", str(seed_dir), "--seed", str(seed), *variant.quickstart_args(), *quickstart_args]
+        log(f"{variant.name} seed {seed}: running the quick start, log in {log_path}")
+        code = _run_logged(cmd, log_path, timeout_s)
+        if code != 0 or not results_path.is_file():
+            why = f"exit code {code}" if code != -9 else f"killed after {timeout_s / 3600:.1f} h (or interrupted)"
+            return failed("quickstart", why if code != 0 else f"exited 0 without writing {results_path}")
+    results = json.loads(results_path.read_text())
+    try:
+        speed = measure(Path(results["checkpoint"]), variant)
+    except Exception as e:  # noqa: BLE001 - recorded, and the runner goes on
+        return failed("speed", f"{type(e).__name__}: {str(e)[-LOG_TAIL_CHARS:]}")
+    record.update(status="ok", results=results, speed=speed, wall_minutes=(time.perf_counter() - start) / 60,
+                  finished_at=datetime.datetime.now().isoformat(timespec="seconds"))
+    _write_json(record_path(out, variant, seed), record)
+    log(f"done {variant.name} seed {seed}: mean success {results['mean_success_rate']:.0%}, "
+        f"{results['train_minutes']:.1f} training minutes")
+    return record
+
+
+def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: Sequence[int], phase: str,
+                    quickstart: Sequence[str], *, quickstart_args: Sequence[str] = (),
+                    measure: Measure = default_measure, timeout_s: float = DEFAULT_TIMEOUT_H * 3600
+                    ) -> list[dict[str, Any]]:
+    """Run every (variant, seed) not yet recorded as ``ok``, seed by seed; returns all their records and writes
+    ``OUT/table_<phase>.md``. ``quickstart`` is the command that starts the quick start (``[python,
+    vla_scripts/quickstart.py]``); ``quickstart_args`` go to every call (``--quick``, ``--tasks ...``)."""
+    check_seeds(phase, seeds)
+    if not variants:
+        raise ValueError("no variants to run")
+    out = Path(out).resolve()
+    for sub in ("logs", "records"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    log = _Log(out / "runner.log")
+    with _exclusive(out):
+        _check_settings(out, quickstart_args)
+        log(f"{phase}: {len(variants)} variant(s) x seeds {list(seeds)} in {out}")
+        records = []
+        for seed in seeds:  # seed-major: the first variant collects the seed's demonstrations, the rest reuse them
+            for variant in variants:
+                path = record_path(out, variant, seed)
+                if path.is_file() and json.loads(path.read_text()).get("status") == "ok":
+                    log(f"skipping {variant.name} seed {seed}: recorded in {path.name}")
+                    records.append(json.loads(path.read_text()))
+                else:
+                    records.append(run_one(out, variant, seed, phase, quickstart, quickstart_args, measure,
+                                           timeout_s, log))
+                write_table(out, phase, variants, seeds)
+        failed = [f"{r['variant']} seed {r['seed']}" for r in records if r["status"] != "ok"]
+        log(f"{phase} finished: {len(records) - len(failed)} ok, {len(failed)} failed {failed or ''}; table in "
+            f"{out / f'table_{phase}.md'}")
+    return records
+
+
+def write_table(out: Path, phase: str, variants: Sequence[Variant], seeds: Sequence[int]) -> Path:
+    """``OUT/table_<phase>.md`` from the records on disk (missing ones show as pending)."""
+    records = []
+    for variant in variants:
+        for seed in seeds:
+            path = record_path(out, variant, seed)
+            records.append(json.loads(path.read_text()) if path.is_file()
+                           else {"variant": variant.name, "seed": seed, "status": "pending"})
+    table = format_table(records, {v.name: v for v in variants})
+    path = out / f"table_{phase}.md"
+    path.write_text(f"{phase} phase, seeds {list(seeds)}\n\n{table}\n")
+    return path
+
+
+def _pct(rate: float, stderr: Optional[float] = None) -> str:
+    return f"{100 * rate:.0f}%" + (f" ± {100 * stderr:.0f}" if stderr is not None else "")
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _mean(records: Sequence[Mapping[str, Any]], get: Callable[[Mapping[str, Any]], float]) -> float:
+    return sum(get(r) for r in records) / len(records)
+
+
+def format_table(records: Sequence[Mapping[str, Any]], variants: Mapping[str, Variant]) -> str:
+    """A Markdown table for ``docs/results.md``: one row per (variant, seed), success per task (± binomial standard
+    error) and mean, training minutes (the training loop's) and actions per second at batch 1 and 8 (executed
+    actions, one torch thread, this machine's CPU); a variant on several seeds gets a row with the seeds' means."""
+    tasks = list(dict.fromkeys(t for r in records if r.get("status") == "ok" for t in r["results"]["tasks"]))
+    head = ["head", "inputs", "seed", *tasks, "mean", "training (min)", "actions/s, batch 1", "actions/s, batch 8"]
+    lines = [_row(head), "|---" * len(head) + "|"]
+    by_variant: dict[str, list[Mapping[str, Any]]] = {}
+    for r in records:
+        by_variant.setdefault(r["variant"], []).append(r)
+    for name, rows in by_variant.items():
+        v = variants.get(name) or Variant.parse(name)
+        label = [v.head_label, v.inputs_label]
+        for r in rows:
+            if r.get("status") != "ok":
+                error = str(r.get("error", "?")).replace("|", "/").splitlines()[0][:80]
+                what = f"failed ({r.get('stage', '?')}: {error})" if r.get("status") == "failed" else "pending"
+                lines.append(_row([*label, str(r["seed"]), *["-"] * len(tasks), what, "-", "-", "-"]))
+                continue
+            res, speed = r["results"], r["speed"]["batch"]
+            cells = [_pct(res["tasks"][t]["success_rate"], res["tasks"][t]["stderr"]) if t in res["tasks"] else "-"
+                     for t in tasks]
+            lines.append(_row([*label, str(r["seed"]), *cells,
+                               f"**{_pct(res['mean_success_rate'], res['mean_success_stderr'])}**",
+                               f"{res['train_minutes']:.1f}", f"{speed['1']['actions_per_s']:.1f}",
+                               f"{speed['8']['actions_per_s']:.1f}"]))
+        done = [r for r in rows if r.get("status") == "ok"]
+        if len(done) > 1:
+            cells = [_pct(_mean(done, lambda r, t=t: r["results"]["tasks"][t]["success_rate"])) for t in tasks]
+            lines.append(_row([*label, f"mean of {len(done)} seeds", *cells,
+                               f"**{_pct(_mean(done, lambda r: r['results']['mean_success_rate']))}**",
+                               f"{_mean(done, lambda r: r['results']['train_minutes']):.1f}",
+                               f"{_mean(done, lambda r: r['speed']['batch']['1']['actions_per_s']):.1f}",
+                               f"{_mean(done, lambda r: r['speed']['batch']['8']['actions_per_s']):.1f}"]))
+    return "\n".join(lines)

@@ -1,0 +1,123 @@
+"""Named configurations of the Meta-World quick start: action head x chunking x model inputs.
+
+A :class:`Variant` is what ``vla_scripts/quickstart.py`` is asked to train and evaluate (``--head``,
+``--action-chunk``, ``--execute-steps``, ``--wrist``, ``--proprio``), and what
+:mod:`prismatic.eval.metaworld.experiments` runs on several seeds. It owns the names of what a run leaves on disk,
+so that variants sharing one output folder (the same demonstrations, the same held-out goals) never overwrite
+each other:
+
+- the training run ``runs/<run_name>``: ``metaworld`` for the first release's configuration (tokens head, K=1,
+  the third-person camera only), else ``metaworld-<head>-k<K>``, then ``-wrist`` / ``-proprio`` for the inputs
+  (``metaworld-l1-k8-wrist-proprio``). ``execute_steps`` is an evaluation setting, so it is not in the run name:
+  variants that differ only there share one trained model;
+- the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
+  first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
+
+:meth:`Variant.parse` reads a name back (with or without the ``metaworld-`` prefix).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Optional
+
+HEADS = ("tokens", "tokens-parallel", "l1")
+#: Meta-World's proprioceptive state: hand xyz and gripper opening (``observation/state``, the env's ``proprio``).
+PROPRIO_DIM = 4
+PREFIX = "metaworld"
+
+_NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
+                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?$")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One quick-start configuration. ``execute_steps``: actions of each K-chunk executed open-loop before the
+    policy is queried again (``None``: all K)."""
+
+    head: str = "tokens"
+    chunk: int = 1
+    execute_steps: Optional[int] = None
+    wrist: bool = False
+    proprio: bool = False
+
+    def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"unknown action head {self.head!r}; use one of {HEADS}")
+        if self.chunk < 1:
+            raise ValueError(f"the action chunk must be >= 1, got {self.chunk}")
+        if self.execute_steps is not None and not 1 <= self.execute_steps <= self.chunk:
+            raise ValueError(f"execute_steps must be between 1 and the chunk ({self.chunk}), got {self.execute_steps}")
+        if self.execute_steps == self.chunk:  # all of each chunk: the default, one name for both spellings
+            object.__setattr__(self, "execute_steps", None)
+
+    @property
+    def _head_part(self) -> str:
+        return "" if (self.head, self.chunk) == ("tokens", 1) else f"-{self.head}-k{self.chunk}"
+
+    @property
+    def _inputs_part(self) -> str:
+        return ("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
+
+    @property
+    def run_name(self) -> str:
+        """The training run's folder under ``runs/`` (the same for every ``execute_steps``)."""
+        return PREFIX + self._head_part + self._inputs_part
+
+    @property
+    def name(self) -> str:
+        """The variant's name: its results file is ``results_<name>.json``."""
+        execute = f"-x{self.execute_steps}" if self.execute_steps is not None else ""
+        return PREFIX + self._head_part + execute + self._inputs_part
+
+    @property
+    def is_default(self) -> bool:
+        """The first release's configuration, which keeps that release's output paths."""
+        return self.name == PREFIX
+
+    @property
+    def inputs(self) -> list[str]:
+        """What the model sees besides the instruction: ``primary``, then ``wrist`` and / or ``proprio``."""
+        return ["primary"] + (["wrist"] if self.wrist else []) + (["proprio"] if self.proprio else [])
+
+    @property
+    def head_label(self) -> str:
+        """``tokens K=1`` / ``l1 K=8, execute 4``: for tables."""
+        execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
+        return f"{self.head} K={self.chunk}{execute}"
+
+    @property
+    def inputs_label(self) -> str:
+        """``third-person`` / ``+wrist`` / ``+wrist +proprio``: for tables."""
+        extra = self.inputs[1:]
+        return " ".join(f"+{i}" for i in extra) if extra else "third-person"
+
+    def quickstart_args(self) -> list[str]:
+        """The ``vla_scripts/quickstart.py`` flags that select this variant."""
+        args = ["--head", self.head, "--action-chunk", str(self.chunk)]
+        if self.execute_steps is not None:
+            args += ["--execute-steps", str(self.execute_steps)]
+        return args + (["--wrist"] if self.wrist else []) + (["--proprio"] if self.proprio else [])
+
+    def train_args(self) -> list[str]:
+        """The ``vla_scripts/train.py`` flags of this variant's model (head, chunk, cameras, state size)."""
+        args = ["--vla.action_head", self.head, "--vla.action_chunk", str(self.chunk)]
+        if self.wrist:
+            args += ["--vla.camera_views", "[primary, wrist]"]
+        if self.proprio:
+            args += ["--vla.proprio_dim", str(PROPRIO_DIM)]
+        return args
+
+    @classmethod
+    def parse(cls, name: str) -> Variant:
+        """The variant of a name as :attr:`name` writes it (``metaworld-l1-k8-x4-wrist``, or ``l1-k8-x4-wrist``)."""
+        full = name if name == PREFIX or name.startswith(PREFIX + "-") else f"{PREFIX}-{name}"
+        match = _NAME.match(full)
+        if match is None:
+            raise ValueError(f"cannot read a variant from {name!r}; names look like 'metaworld', 'metaworld-wrist', "
+                             f"'metaworld-l1-k8-x4-wrist-proprio' (head one of {HEADS}, -k<chunk>, -x<executed>)")
+        execute = match["execute"]
+        return cls(head=match["head"] or "tokens", chunk=int(match["chunk"] or 1),
+                   execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
+                   proprio=bool(match["proprio"]))

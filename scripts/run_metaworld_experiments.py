@@ -1,0 +1,66 @@
+"""Run Meta-World quick-start variants on the protocol's seeds, unattended and restartably, and tabulate them.
+
+    # validation: heads {tokens K=1, l1 K=8 executing 4} x inputs {third-person, +wrist, +wrist +proprio}, seed 100
+    python scripts/run_metaworld_experiments.py --phase validation --out mw_experiments
+    # test: the chosen variant on seeds 0, 1, 2
+    python scripts/run_metaworld_experiments.py --phase test --variant metaworld-l1-k8-x4-wrist --out mw_experiments
+    # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
+    python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
+
+Run it again with the same arguments to resume after an interruption or a failure: finished (variant, seed) pairs
+are skipped. Logs: OUT/runner.log and OUT/logs/; records: OUT/records/; the table: OUT/table_<phase>.md
+(prismatic.eval.metaworld.experiments). Exits with 1 when a variant failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from prismatic.eval.metaworld.experiments import (
+    DEFAULT_TIMEOUT_H,
+    PHASE_SEEDS,
+    run_experiments,
+    validation_grid,
+)
+from prismatic.eval.metaworld.variants import Variant
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--phase", required=True, choices=sorted(PHASE_SEEDS))
+    parser.add_argument("--out", type=Path, default=Path("mw_experiments"))
+    parser.add_argument("--variant", action="append", default=None,
+                        help="a variant name (metaworld, metaworld-wrist, metaworld-l1-k8-x4-wrist-proprio, ...); "
+                             "repeatable; the test phase needs exactly one; default (validation): the whole grid")
+    parser.add_argument("--seeds", default=None,
+                        help="comma-separated; default: 100 for validation, 0,1,2 for test")
+    parser.add_argument("--quick", action="store_true", help="pass --quick to every quick start (plumbing check)")
+    parser.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks (default: the quick start's)")
+    parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
+                        help="a quick start running longer is killed and recorded as failed")
+    args = parser.parse_args(argv)
+
+    try:
+        variants = [Variant.parse(v) for v in args.variant] if args.variant else validation_grid()
+    except ValueError as e:
+        parser.error(str(e))
+    if args.phase == "test" and (not args.variant or len(variants) != 1):
+        parser.error("the test phase runs one chosen variant: pass --variant NAME once")
+    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [100] if args.phase == "validation" else [0, 1, 2]
+    quickstart_args = (["--quick"] if args.quick else []) + (["--tasks", args.tasks] if args.tasks else [])
+    try:
+        records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
+                                  str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,
+                                  timeout_s=args.timeout_hours * 3600)
+    except (ValueError, RuntimeError) as e:
+        parser.error(str(e))
+    print((args.out / f"table_{args.phase}.md").read_text())
+    return 0 if all(r["status"] == "ok" for r in records) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""Variant names: the default keeps the first release's name, inputs and chunking are in the names, execute_steps
+only in the results name (variants that differ only there share a trained model), and names read back."""
+
+from __future__ import annotations
+
+import pytest
+
+from prismatic.eval.metaworld.variants import Variant
+
+
+def test_names_and_flags() -> None:
+    default = Variant()
+    assert default.name == default.run_name == "metaworld" and default.is_default
+    assert default.inputs == ["primary"] and default.inputs_label == "third-person"
+    full = Variant("l1", 8, 4, wrist=True, proprio=True)
+    assert full.run_name == "metaworld-l1-k8-wrist-proprio" and full.name == "metaworld-l1-k8-x4-wrist-proprio"
+    assert full.inputs == ["primary", "wrist", "proprio"] and full.head_label == "l1 K=8, execute 4"
+    assert full.quickstart_args() == ["--head", "l1", "--action-chunk", "8", "--execute-steps", "4", "--wrist",
+                                      "--proprio"]
+    assert full.train_args() == ["--vla.action_head", "l1", "--vla.action_chunk", "8", "--vla.camera_views",
+                                 "[primary, wrist]", "--vla.proprio_dim", "4"]
+    assert Variant(wrist=True).name == "metaworld-wrist" and Variant("l1", 8, 8) == Variant("l1", 8)
+
+
+@pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
+                                     Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True)])
+def test_names_read_back(variant: Variant) -> None:
+    assert Variant.parse(variant.name) == variant
+    assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
+
+
+def test_bad_names_and_settings_say_what_is_wrong() -> None:
+    with pytest.raises(ValueError, match="cannot read a variant"):
+        Variant.parse("metaworld-l2-k8")
+    with pytest.raises(ValueError, match="execute_steps"):
+        Variant("l1", 4, 5)
+    with pytest.raises(ValueError, match="unknown action head"):
+        Variant("diffusion")
