@@ -42,6 +42,9 @@ DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
 VLA_TYPE = "tiny+mx-metaworld"
 DATASET_MODULE = "prismatic.eval.metaworld.dataset"
 UNNORM_KEY = "metaworld_mt"
+#: Training checkpoints every this many steps (the trainer keeps the last two), so that an interrupted run resumes
+#: near where it stopped instead of from scratch (the trainer's default interval is the whole 2,500-step run).
+SAVE_INTERVAL = 250
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -123,11 +126,12 @@ def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, variant: 
     cmd = [sys.executable, str(ROOT / "vla_scripts/train.py"), "--vla.type", VLA_TYPE, "--data_root_dir", str(data_dir),
            "--run_root_dir", str(run_root), "--run_id", run_dir.name, "--dataset_modules", f"[{DATASET_MODULE}]",
            *variant.train_args(), "--vla.action_dim", "4",
-           "--wandb", "false", "--data_threads", "2", "--export_dtype", "fp32"]  # evaluated in fp32 on the CPU
+           "--wandb", "false", "--data_threads", "2", "--save_interval", str(SAVE_INTERVAL),
+           "--export_dtype", "fp32"]  # evaluated in fp32 on the CPU
     if train_steps is not None:
         cmd += ["--vla.max_steps", str(train_steps)]
     if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
-        cmd.append("--resume")
+        cmd += ["--resume", "true"]  # draccus wants a value
     print("[2/4] training:", " ".join(cmd[1:]))
     start = time.perf_counter()
     subprocess.run(cmd, check=True)

@@ -2,6 +2,7 @@
 through the policy server and PolicyClient. (The success rate is measured in docs/results.md, not here.)"""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -41,3 +42,28 @@ def test_quickstart_quick_with_a_chunked_l1_head(tmp_path) -> None:
     config = json.loads((out / "runs/metaworld-l1-k4/hf/config.json").read_text())
     assert (config["action_head"], config["action_chunk"], config["action_dim"]) == ("l1", 4, 4)
     assert results["tasks"]["drawer-open-v3"]["episodes"] == 2
+
+
+@pytest.mark.slow
+def test_quickstart_quick_with_the_wrist_camera_and_the_state(tmp_path) -> None:
+    """--wrist --proprio: the model is trained on two views and the 4-D state, evaluated with both, and the variant
+    writes its own results file beside results.json, with its inputs, seed and minutes."""
+    out = tmp_path / "qs"
+    cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--tasks",
+           "drawer-open-v3", "--wrist", "--proprio", "--seed", "100"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    results = json.loads((out / "results_metaworld-wrist-proprio.json").read_text())
+    assert results == json.loads((out / "results.json").read_text())
+    assert results["inputs"] == ["primary", "wrist", "proprio"] and results["seed"] == 100
+    assert results["train_minutes"] > 0 and results["end_to_end_minutes"] > results["train_wall_minutes"] > 0
+    config = json.loads((out / "runs/metaworld-wrist-proprio/hf/config.json").read_text())
+    assert (config["num_images_in_input"], config["proprio_dim"]) == (2, 4)
+    assert (out / "data/metaworld_mt/1.1.0").is_dir() and results["tasks"]["drawer-open-v3"]["episodes"] == 2
+
+    # an interrupted run (checkpoints, no export) resumes from its last checkpoint
+    shutil.rmtree(out / "runs/metaworld-wrist-proprio/hf")
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "--resume true" in again.stdout and "reusing the demonstrations" in again.stdout
+    assert "reusing the scripted expert's" in again.stdout  # the baselines on the same goals

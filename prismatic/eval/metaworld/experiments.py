@@ -33,6 +33,7 @@ import json
 import os
 import signal
 import subprocess
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -72,7 +73,7 @@ def default_measure(checkpoint: Path, variant: Variant) -> dict:
     """Actions per second of ``checkpoint`` at batch 1 and 8, one torch thread, in a fresh process."""
     from prismatic.bench.policy_speed import measure_in_subprocess
 
-    return measure_in_subprocess(checkpoint, batch_sizes=[1, 8], threads=1,
+    return measure_in_subprocess(checkpoint, batch_sizes=[1, 8], threads=1, iters=20, warmup=3,
                                  executed_per_query=variant.execute_steps or variant.chunk)
 
 
@@ -105,6 +106,24 @@ def _exclusive(out: Path) -> Iterator[None]:
         yield
 
 
+@contextmanager
+def _sigterm_as_exit() -> Iterator[None]:
+    """Turn SIGTERM (a scheduler stopping the runner) into ``SystemExit``, so the running quick start's process
+    group is killed on the way out instead of being left running (main thread only; a no-op elsewhere)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _check_settings(out: Path, quickstart_args: Sequence[str]) -> None:
     """Keep ``out`` to one set of quick-start settings: a first run records them, later runs must match."""
     path = out / "runner_settings.json"
@@ -133,7 +152,7 @@ def _run_logged(cmd: Sequence[str], log_path: Path, timeout_s: float) -> int:
             _kill_group(proc)
             log.write(f"\n=== killed after {timeout_s / 3600:.1f} h\n")
             return -9
-        except BaseException:  # KeyboardInterrupt / SIGTERM of the runner: take the children down too
+        except BaseException:  # Ctrl-C / SIGTERM of the runner (_sigterm_as_exit): take the children down too
             _kill_group(proc)
             raise
 
@@ -227,7 +246,7 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
     for sub in ("logs", "records"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     log = _Log(out / "runner.log")
-    with _exclusive(out):
+    with _exclusive(out), _sigterm_as_exit():
         _check_settings(out, quickstart_args)
         log(f"{phase}: {len(variants)} variant(s) x seeds {list(seeds)} in {out}")
         records = []

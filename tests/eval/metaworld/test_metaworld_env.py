@@ -55,6 +55,22 @@ def test_wrist_view_is_rendered_only_when_asked_and_shows_another_picture() -> N
     assert mw_env.WRIST_CAMERA == "gripperPOV"
 
 
+def test_rendering_the_wrist_view_changes_nothing_else() -> None:
+    """The primary frames and states with and without the wrist view are the same (so datasets 1.0.0 and 1.1.0
+    hold the same episodes besides the wrist frames)."""
+    expert = ExpertPolicy()
+    runs = []
+    for wrist in (False, True):
+        with MetaWorldEnv("window-open-v3", num_goals=1, wrist=wrist) as env:
+            obs, seen = env.reset(0), []
+            for _ in range(10):
+                seen.append((obs["image"], obs["sim_state"]))
+                obs = env.step(expert.env_action("window-open-v3", obs["sim_state"]))[0]
+            runs.append(seen)
+    for (image_a, state_a), (image_b, state_b) in zip(*runs):
+        assert np.array_equal(image_a, image_b) and np.array_equal(state_a, state_b)
+
+
 def test_expert_solves_reach() -> None:
     expert = ExpertPolicy()
     with MetaWorldEnv("reach-v3", split="eval", num_goals=1) as env:
