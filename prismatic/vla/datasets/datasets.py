@@ -116,7 +116,7 @@ class RLDSBatchTransform:
                                "dataset_name": _to_str(sample["dataset_name"])}
         if self.use_proprio:
             proprio = np.asarray(obs["proprio"], dtype=np.float32)
-            out["proprio"] = torch.from_numpy(proprio[-1] if proprio.ndim == 2 else proprio)
+            out["proprio"] = torch.from_numpy((proprio[-1] if proprio.ndim == 2 else proprio).copy())
         if self.placeholder_id is not None:
             # One placeholder per action element; labels carry the action ids there, ``actions`` the targets.
             input_ids = prompt_ids + [self.space_id] + [self.placeholder_id] * len(action_ids)
