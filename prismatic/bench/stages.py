@@ -70,7 +70,7 @@ def stage_calls(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: b
     prefill is the LLM's pass over ``[BOS, patches, prompt]`` alone, its input embeddings computed beforehand."""
     from transformers.cache_utils import DynamicCache
 
-    from prismatic.models.modeling_prismatic import splice_patches
+    from prismatic.models.sequence import splice_patches
 
     decoder = model.compiled_decoder() if compiled else None
     vision = decoder.vision if decoder else model.vision_backbone

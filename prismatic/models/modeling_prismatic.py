@@ -25,10 +25,11 @@ from transformers.cache_utils import Cache
 from transformers.modeling_outputs import ModelOutput
 
 from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_action_head, parallel_attention_mask
+from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
 from prismatic.models.decoding import DEFAULT_MAX_PROMPT_TOKENS, CompiledDecoder, align_prompts, greedy_tokens
-from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.projectors import ProprioProjector, build_projector
+from prismatic.models.sequence import first_attended_index, splice_patches
 from prismatic.vla.action_tokenizer import ActionTokenizer
 from prismatic.vla.normalization import normalize_proprio, resolve_unnorm_key, unnormalize_actions
 
@@ -51,31 +52,6 @@ class PrismaticCausalLMOutputWithPast(ModelOutput):
     #: normalized ``actions`` [B, K, D] of ``l1``) and their targets
     action_outputs: dict[str, torch.Tensor] | None = None
     action_labels: torch.LongTensor | None = None
-
-
-def splice_patches(text: torch.Tensor, patches: torch.Tensor, insert_after: torch.Tensor) -> torch.Tensor:
-    """Insert ``patches`` [B, P, ...] into ``text`` [B, L, ...] after position ``insert_after[b]`` of each row."""
-    batch, length = text.shape[:2]
-    n_patches = patches.shape[1]
-    j = torch.arange(length + n_patches, device=text.device).unsqueeze(0)
-    k = insert_after.unsqueeze(1)
-    is_patch = (j > k) & (j <= k + n_patches)
-    text_idx = torch.where(j <= k, j, j - n_patches).clamp(0, length - 1)
-    patch_idx = (j - k - 1).clamp(0, n_patches - 1)
-    extra = text.shape[2:]
-
-    def gather(src: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        return torch.gather(src, 1, idx.view(batch, -1, *([1] * len(extra))).expand(-1, -1, *extra))
-
-    picked_text, picked_patches = gather(text, text_idx), gather(patches, patch_idx)
-    return torch.where(is_patch.view(batch, -1, *([1] * len(extra))), picked_patches, picked_text)
-
-
-def first_attended_index(attention_mask: torch.Tensor | None, batch: int, device: torch.device) -> torch.Tensor:
-    """Where BOS sits in each row: after any left padding."""
-    if attention_mask is None:
-        return torch.zeros(batch, dtype=torch.long, device=device)
-    return attention_mask.long().argmax(dim=1)
 
 
 class PrismaticPreTrainedModel(PreTrainedModel):

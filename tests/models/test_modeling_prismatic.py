@@ -3,7 +3,8 @@ import pytest
 import torch
 from tiny_models import make_tiny_vla, random_image, tiny_norm_stats
 
-from prismatic.models.modeling_prismatic import IGNORE_INDEX, splice_patches
+from prismatic.models.modeling_prismatic import IGNORE_INDEX
+from prismatic.models.sequence import splice_patches
 from prismatic.vla.prompting import vla_prompt
 from prismatic.vla.normalization import unnormalize_actions
 
