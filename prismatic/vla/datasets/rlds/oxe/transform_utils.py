@@ -14,6 +14,9 @@ All functions work on any leading batch shape (``[..., 3]``, ``[..., 4]``, ``[..
 
 from __future__ import annotations
 
+from typing import Any
+
+from prismatic.vla.datasets.rlds.oxe.registry import Trajectory
 from prismatic.vla.datasets.rlds.tf_setup import tf
 
 #: gripper values above this count as fully open, below ``GRIPPER_CLOSED_THRESHOLD`` as fully closed (SPEC §5)
@@ -176,3 +179,53 @@ def euler_to_quaternion(rpy: tf.Tensor) -> tf.Tensor:
 def quaternion_to_euler(quat: tf.Tensor) -> tf.Tensor:
     """Quaternion ``[..., 4]`` as ``(x, y, z, w)`` -> roll-pitch-yaw ``[..., 3]``."""
     return rotation_matrix_to_euler(quaternion_to_rotation_matrix(quat))
+
+
+# === Trajectory building blocks of the per-dataset transforms ===
+_NOT_PER_STEP = ("episode_metadata",)
+
+
+def as_column(x: tf.Tensor) -> tf.Tensor:
+    """``[T]`` or ``[T, 1]`` -> float32 ``[T, 1]``."""
+    x = tf.cast(x, tf.float32)
+    return x[:, None] if x.shape.rank == 1 else x
+
+
+def eef_action(translation: tf.Tensor, rotation: tf.Tensor, gripper: tf.Tensor) -> tf.Tensor:
+    """Assemble the 7-D ``EEF_POS`` action ``[T, 7]`` (float32) from its three parts."""
+    return tf.concat([tf.cast(translation, tf.float32), tf.cast(rotation, tf.float32), as_column(gripper)], axis=-1)
+
+
+def language_from_observation(traj: Trajectory, key: str = "natural_language_instruction") -> Trajectory:
+    """Move the step-level instruction the dataset keeps in ``observation`` to ``traj["language_instruction"]``."""
+    traj["language_instruction"] = traj["observation"].pop(key)
+    return traj
+
+
+def slice_steps(tree: Any, steps: slice) -> Any:
+    """Apply ``steps`` to the time axis of every per-step tensor in a (nested) trajectory dict."""
+    if isinstance(tree, dict):
+        return {k: v if k in _NOT_PER_STEP else slice_steps(v, steps) for k, v in tree.items()}
+    return tree[steps]
+
+
+def relabel_from_state(traj: Trajectory, state_key: str = "state") -> Trajectory:
+    """Replace the 6 motion dimensions of ``action`` by the achieved state change (Bridge's convention).
+
+    ``action[t, :6] = state[t + 1, :6] - state[t, :6]`` (xyz and roll-pitch-yaw, no angle wrapping, as in the
+    reference pipeline whose statistics the released checkpoints carry). The last step has no next state and is
+    dropped, so the trajectory gets one step shorter; the gripper dimension is kept as is.
+    """
+    state = traj["observation"][state_key]
+    movement = tf.cast(state[1:, :6] - state[:-1, :6], tf.float32)
+    relabeled = slice_steps(traj, slice(None, -1))
+    relabeled["action"] = tf.concat([movement, relabeled["action"][:, 6:]], axis=-1)
+    return relabeled
+
+
+def decode_zlib_floats(x: tf.Tensor, width: int) -> tf.Tensor:
+    """Decode a ``[T]`` tensor of zlib-compressed raw float32 bytes to ``[T, width]``; pass float tensors through."""
+    if x.dtype != tf.string:
+        return tf.cast(x, tf.float32)
+    raw = tf.io.decode_raw(tf.io.decode_compressed(x, compression_type="ZLIB"), tf.float32)
+    return tf.reshape(raw, [-1, width])

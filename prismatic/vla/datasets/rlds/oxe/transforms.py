@@ -18,69 +18,21 @@ convention open, the Octo / OpenVLA convention is followed and the comment says 
 
 from __future__ import annotations
 
-from typing import Any
 
 from prismatic.vla.datasets.rlds.oxe.registry import StandardizationTransform, Trajectory
 from prismatic.vla.datasets.rlds.oxe.transform_utils import (
+    as_column,
     binarize_gripper_actions,
     clip_and_invert_gripper_actions,
+    decode_zlib_floats,
+    eef_action,
     invert_gripper_actions,
+    language_from_observation,
     quaternion_to_euler,
     rel2abs_gripper_actions,
+    relabel_from_state,
 )
 from prismatic.vla.datasets.rlds.tf_setup import tf
-
-_NOT_PER_STEP = ("episode_metadata",)
-
-
-# === Shared building blocks ===
-
-
-def _as_column(x: tf.Tensor) -> tf.Tensor:
-    """``[T]`` or ``[T, 1]`` -> float32 ``[T, 1]``."""
-    x = tf.cast(x, tf.float32)
-    return x[:, None] if x.shape.rank == 1 else x
-
-
-def _eef_action(translation: tf.Tensor, rotation: tf.Tensor, gripper: tf.Tensor) -> tf.Tensor:
-    """Assemble the 7-D ``EEF_POS`` action ``[T, 7]`` (float32) from its three parts."""
-    return tf.concat([tf.cast(translation, tf.float32), tf.cast(rotation, tf.float32), _as_column(gripper)], axis=-1)
-
-
-def _language_from_observation(traj: Trajectory, key: str = "natural_language_instruction") -> Trajectory:
-    """Move the step-level instruction the dataset keeps in ``observation`` to ``traj["language_instruction"]``."""
-    traj["language_instruction"] = traj["observation"].pop(key)
-    return traj
-
-
-def _slice_steps(tree: Any, steps: slice) -> Any:
-    """Apply ``steps`` to the time axis of every per-step tensor in a (nested) trajectory dict."""
-    if isinstance(tree, dict):
-        return {k: v if k in _NOT_PER_STEP else _slice_steps(v, steps) for k, v in tree.items()}
-    return tree[steps]
-
-
-def _relabel_from_state(traj: Trajectory, state_key: str = "state") -> Trajectory:
-    """Replace the 6 motion dimensions of ``action`` by the achieved state change (Bridge's convention).
-
-    ``action[t, :6] = state[t + 1, :6] - state[t, :6]`` (xyz and roll-pitch-yaw, no angle wrapping, as in the
-    reference pipeline whose statistics the released checkpoints carry). The last step has no next state and is
-    dropped, so the trajectory gets one step shorter; the gripper dimension is kept as is.
-    """
-    state = traj["observation"][state_key]
-    movement = tf.cast(state[1:, :6] - state[:-1, :6], tf.float32)
-    relabeled = _slice_steps(traj, slice(None, -1))
-    relabeled["action"] = tf.concat([movement, relabeled["action"][:, 6:]], axis=-1)
-    return relabeled
-
-
-def _decode_zlib_floats(x: tf.Tensor, width: int) -> tf.Tensor:
-    """Decode a ``[T]`` tensor of zlib-compressed raw float32 bytes to ``[T, width]``; pass float tensors through."""
-    if x.dtype != tf.string:
-        return tf.cast(x, tf.float32)
-    raw = tf.io.decode_raw(tf.io.decode_compressed(x, compression_type="ZLIB"), tf.float32)
-    return tf.reshape(raw, [-1, width])
-
 
 # === Datasets of the OpenVLA mixture (paper, appendix A) ===
 
@@ -95,8 +47,8 @@ def fractal_transform(traj: Trajectory) -> Trajectory:
     """
     act = traj["action"]
     gripper = rel2abs_gripper_actions(act["gripper_closedness_action"][:, 0])
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], gripper)
+    return language_from_observation(traj)
 
 
 def kuka_transform(traj: Trajectory) -> Trajectory:
@@ -108,13 +60,13 @@ def kuka_transform(traj: Trajectory) -> Trajectory:
     float32 bytes; those are decoded here so both copies give ``[T, 7]`` / ``[T, 1]`` floats.
     """
     obs, act = traj["observation"], traj["action"]
-    obs["clip_function_input/base_pose_tool_reached"] = _decode_zlib_floats(
+    obs["clip_function_input/base_pose_tool_reached"] = decode_zlib_floats(
         obs["clip_function_input/base_pose_tool_reached"], 7
     )
-    obs["gripper_closed"] = _decode_zlib_floats(obs["gripper_closed"], 1)
+    obs["gripper_closed"] = decode_zlib_floats(obs["gripper_closed"], 1)
     gripper = rel2abs_gripper_actions(act["gripper_closedness_action"][:, 0])
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], gripper)
+    return language_from_observation(traj)
 
 
 def bridge_orig_transform(traj: Trajectory) -> Trajectory:
@@ -128,7 +80,7 @@ def bridge_orig_transform(traj: Trajectory) -> Trajectory:
     """
     action = tf.cast(traj["action"], tf.float32)
     traj["action"] = tf.concat([action[:, :6], binarize_gripper_actions(action[:, 6])[:, None]], axis=-1)
-    traj = _relabel_from_state(traj)
+    traj = relabel_from_state(traj)
     traj["observation"]["EEF_state"] = traj["observation"]["state"][:, :6]
     traj["observation"]["gripper_state"] = traj["observation"]["state"][:, -1:]
     return traj
@@ -142,8 +94,8 @@ def bridge_oxe_transform(traj: Trajectory) -> Trajectory:
     and first-transition handling as ``bridge_orig``.
     """
     act = traj["action"]
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], act["open_gripper"])
-    traj = _relabel_from_state(_language_from_observation(traj))
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], act["open_gripper"])
+    traj = relabel_from_state(language_from_observation(traj))
     traj["observation"]["EEF_state"] = traj["observation"]["state"][:, :6]
     traj["observation"]["gripper_state"] = traj["observation"]["state"][:, -1:]
     return traj
@@ -163,8 +115,8 @@ def taco_play_transform(traj: Trajectory) -> Trajectory:
     obs["state_eef"] = obs["robot_obs"][:, :6]
     obs["state_gripper"] = obs["robot_obs"][:, 6:7]  # gripper width, index 6 per the published spec
     rel = tf.cast(traj["action"]["rel_actions_world"], tf.float32)
-    traj["action"] = _eef_action(rel[:, :3], rel[:, 3:6], tf.clip_by_value(rel[:, 6], 0.0, 1.0))
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(rel[:, :3], rel[:, 3:6], tf.clip_by_value(rel[:, 6], 0.0, 1.0))
+    return language_from_observation(traj)
 
 
 def jaco_play_transform(traj: Trajectory) -> Trajectory:
@@ -179,8 +131,8 @@ def jaco_play_transform(traj: Trajectory) -> Trajectory:
     obs["state_eef"] = obs["end_effector_cartesian_pos"][:, :6]
     obs["state_gripper"] = obs["end_effector_cartesian_pos"][:, -1:]
     gripper = rel2abs_gripper_actions(act["gripper_closedness_action"][:, 0])
-    traj["action"] = _eef_action(act["world_vector"], tf.zeros_like(act["world_vector"]), gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], tf.zeros_like(act["world_vector"]), gripper)
+    return language_from_observation(traj)
 
 
 def berkeley_cable_routing_transform(traj: Trajectory) -> Trajectory:
@@ -192,8 +144,8 @@ def berkeley_cable_routing_transform(traj: Trajectory) -> Trajectory:
     """
     act = traj["action"]
     closed = tf.zeros_like(act["world_vector"][:, 0])
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], closed)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], closed)
+    return language_from_observation(traj)
 
 
 def roboturk_transform(traj: Trajectory) -> Trajectory:
@@ -204,8 +156,8 @@ def roboturk_transform(traj: Trajectory) -> Trajectory:
     """
     act = traj["action"]
     gripper = clip_and_invert_gripper_actions(act["gripper_closedness_action"])
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], gripper)
+    return language_from_observation(traj)
 
 
 def viola_transform(traj: Trajectory) -> Trajectory:
@@ -217,8 +169,8 @@ def viola_transform(traj: Trajectory) -> Trajectory:
     """
     act = traj["action"]
     gripper = clip_and_invert_gripper_actions(act["gripper_closedness_action"])
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], gripper)
+    return language_from_observation(traj)
 
 
 def berkeley_autolab_ur5_transform(traj: Trajectory) -> Trajectory:
@@ -232,8 +184,8 @@ def berkeley_autolab_ur5_transform(traj: Trajectory) -> Trajectory:
     obs, act = traj["observation"], traj["action"]
     obs["state"] = obs["robot_state"][:, 6:14]
     gripper = rel2abs_gripper_actions(act["gripper_closedness_action"])
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], gripper)
+    return language_from_observation(traj)
 
 
 def toto_transform(traj: Trajectory) -> Trajectory:
@@ -243,8 +195,8 @@ def toto_transform(traj: Trajectory) -> Trajectory:
     {world_vector (3), rotation_delta (3), open_gripper (bool, True = open), terminate_episode}.
     """
     act = traj["action"]
-    traj["action"] = _eef_action(act["world_vector"], act["rotation_delta"], act["open_gripper"])
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["world_vector"], act["rotation_delta"], act["open_gripper"])
+    return language_from_observation(traj)
 
 
 def language_table_transform(traj: Trajectory) -> Trajectory:
@@ -256,7 +208,7 @@ def language_table_transform(traj: Trajectory) -> Trajectory:
     """
     action = tf.cast(traj["action"], tf.float32)
     zeros = tf.zeros_like(action[:, :1])
-    traj["action"] = _eef_action(
+    traj["action"] = eef_action(
         tf.concat([action, zeros], axis=-1), tf.concat([zeros, zeros, zeros], axis=-1), tf.ones_like(zeros)
     )
     encoded = tf.strings.unicode_encode(traj["observation"].pop("instruction"), output_encoding="UTF-8")
@@ -273,7 +225,7 @@ def stanford_hydra_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], invert_gripper_actions(action[:, 6]))
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], invert_gripper_actions(action[:, 6]))
     obs["eef_state"] = tf.concat([obs["state"][:, :3], obs["state"][:, 7:10]], axis=-1)
     obs["gripper_state"] = obs["state"][:, -3:-2]
     return traj
@@ -287,7 +239,7 @@ def austin_buds_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], clip_and_invert_gripper_actions(action[:, 6]))
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], clip_and_invert_gripper_actions(action[:, 6]))
     obs["state"] = obs["state"][:, :8]
     return traj
 
@@ -301,7 +253,7 @@ def nyu_franka_play_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, 7:10], action[:, 10:13], tf.clip_by_value(action[:, 13], 0.0, 1.0))
+    traj["action"] = eef_action(action[:, 7:10], action[:, 10:13], tf.clip_by_value(action[:, 13], 0.0, 1.0))
     obs["eef_state"] = obs["state"][:, -6:]
     return traj
 
@@ -315,7 +267,7 @@ def furniture_bench_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(
+    traj["action"] = eef_action(
         action[:, :3], quaternion_to_euler(action[:, 3:7]), clip_and_invert_gripper_actions(action[:, 7])
     )
     obs["state"] = tf.concat([obs["state"][:, :7], obs["state"][:, -1:]], axis=-1)
@@ -331,7 +283,7 @@ def ucsd_kitchen_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], action[:, 6])
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], action[:, 6])
     obs["joint_state"] = obs["state"][:, :7]
     return traj
 
@@ -339,7 +291,7 @@ def ucsd_kitchen_transform(traj: Trajectory) -> Trajectory:
 def _franka_robosuite_transform(traj: Trajectory) -> Trajectory:
     """Shared by the UT Austin Franka datasets: action (7: EE delta 6, gripper -1 = open / +1 = close)."""
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], clip_and_invert_gripper_actions(action[:, 6]))
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], clip_and_invert_gripper_actions(action[:, 6]))
     return traj
 
 
@@ -369,7 +321,7 @@ def dlr_edan_shared_control_transform(traj: Trajectory) -> Trajectory:
     Octo's inversion is followed.
     """
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], invert_gripper_actions(action[:, 6]))
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], invert_gripper_actions(action[:, 6]))
     return traj
 
 
@@ -383,7 +335,7 @@ def iamlab_cmu_pickup_insert_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], quaternion_to_euler(action[:, 3:7]), action[:, 7])
+    traj["action"] = eef_action(action[:, :3], quaternion_to_euler(action[:, 3:7]), action[:, 7])
     obs["joint_state"] = obs["state"][:, :7]
     obs["gripper_state"] = obs["state"][:, 7:8]
     return traj
@@ -412,7 +364,7 @@ def berkeley_fanuc_transform(traj: Trajectory) -> Trajectory:
     obs["joint_state"] = obs["state"][:, :6]
     obs["gripper_state"] = obs["state"][:, 6:7]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], invert_gripper_actions(obs["gripper_state"]))
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], invert_gripper_actions(obs["gripper_state"]))
     return traj
 
 
@@ -427,7 +379,7 @@ def cmu_stretch_transform(traj: Trajectory) -> Trajectory:
     obs["eef_state"] = tf.concat([xyz, tf.zeros_like(xyz)], axis=-1)
     obs["gripper_state"] = obs["state"][:, -1:]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], action[:, 6])
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], action[:, 6])
     return traj
 
 
@@ -440,8 +392,8 @@ def bc_z_transform(traj: Trajectory) -> Trajectory:
     """
     act = traj["action"]
     gripper = invert_gripper_actions(act["future/target_close"][:, 0])
-    traj["action"] = _eef_action(act["future/xyz_residual"][:, :3], act["future/axis_angle_residual"][:, :3], gripper)
-    return _language_from_observation(traj)
+    traj["action"] = eef_action(act["future/xyz_residual"][:, :3], act["future/axis_angle_residual"][:, :3], gripper)
+    return language_from_observation(traj)
 
 
 def fmb_transform(traj: Trajectory) -> Trajectory:
@@ -453,9 +405,9 @@ def fmb_transform(traj: Trajectory) -> Trajectory:
     broadcast to every step.
     """
     obs = traj["observation"]
-    obs["proprio"] = tf.concat([tf.cast(obs["eef_pose"], tf.float32), _as_column(obs["state_gripper_pose"])], axis=-1)
+    obs["proprio"] = tf.concat([tf.cast(obs["eef_pose"], tf.float32), as_column(obs["state_gripper_pose"])], axis=-1)
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], action[:, 6])
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], action[:, 6])
     if "language_instruction" not in traj:
         episode_instruction = traj["episode_metadata"]["episode_language_instruction"]
         traj["language_instruction"] = tf.fill(tf.shape(action)[:1], episode_instruction)
@@ -472,7 +424,7 @@ def dobbe_transform(traj: Trajectory) -> Trajectory:
     obs["EEF_state"] = obs["state"][:, :6]
     obs["gripper_state"] = obs["state"][:, -1:]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], action[:, 6])
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], action[:, 6])
     return traj
 
 
@@ -487,7 +439,7 @@ def droid_transform(traj: Trajectory) -> Trajectory:
     """
     obs, act = traj["observation"], traj["action_dict"]
     velocity = tf.cast(act["cartesian_velocity"], tf.float32)
-    traj["action"] = _eef_action(velocity[:, :3], velocity[:, 3:6], invert_gripper_actions(act["gripper_position"]))
+    traj["action"] = eef_action(velocity[:, :3], velocity[:, 3:6], invert_gripper_actions(act["gripper_position"]))
     obs["EEF_state"] = obs["cartesian_position"]
     obs["gripper_state"] = obs["gripper_position"]
     language = traj["language_instruction"]
@@ -507,7 +459,7 @@ def libero_transform(traj: Trajectory) -> Trajectory:
     """
     obs = traj["observation"]
     action = tf.cast(traj["action"], tf.float32)
-    traj["action"] = _eef_action(action[:, :3], action[:, 3:6], clip_and_invert_gripper_actions(action[:, 6]))
+    traj["action"] = eef_action(action[:, :3], action[:, 3:6], clip_and_invert_gripper_actions(action[:, 6]))
     obs["EEF_state"] = obs["state"][:, :6]
     obs["gripper_state"] = obs["state"][:, -2:]
     return traj
