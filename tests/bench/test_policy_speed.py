@@ -3,6 +3,7 @@ process or a fresh one."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from prismatic.bench.policy_speed import measure_in_subprocess, measure_policy_speed
@@ -14,7 +15,9 @@ def test_actions_per_second_of_a_checkpoint(tiny_vla_dir) -> None:
     assert torch.get_num_threads() == threads  # restored
     assert speed["threads"] == 1 and speed["executed_per_query"] == 3 and set(speed["batch"]) == {"1", "2"}
     for b, row in speed["batch"].items():
-        assert row["seconds"] > 0 and row["actions_per_s"] == row["queries_per_s"] * 3 == int(b) * 3 / row["seconds"]
+        assert row["seconds"] > 0
+        assert row["actions_per_s"] == pytest.approx(row["queries_per_s"] * 3)
+        assert row["actions_per_s"] == pytest.approx(int(b) * 3 / row["seconds"])
 
 
 def test_in_a_fresh_process(tiny_vla_dir) -> None:
