@@ -25,7 +25,21 @@ def _extras(n: int, wrist_images: Optional[Sequence[np.ndarray]], proprios: Opti
     return wrists, states
 
 
-class InProcessPolicy:
+class _AsksForInputs:
+    """``needs_wrist`` / ``needs_proprio`` from the model's ``inputs`` (the names ``/metadata`` uses)."""
+
+    inputs: Mapping[str, str]
+
+    @property
+    def needs_wrist(self) -> bool:
+        return "image_wrist" in self.inputs
+
+    @property
+    def needs_proprio(self) -> bool:
+        return "proprio" in self.inputs
+
+
+class InProcessPolicy(_AsksForInputs):
     """The model's batched ``predict_action``, through the same :class:`~prismatic.serving.policy.Policy` (image
     checks, optional centre crop, state normalization) that the server uses."""
 
@@ -38,14 +52,6 @@ class InProcessPolicy:
         """The model's inputs, as ``/metadata`` would name them (``image``, ``instruction``, ``image_wrist``, ...)."""
         return self.policy.inputs
 
-    @property
-    def needs_wrist(self) -> bool:
-        return "image_wrist" in self.inputs
-
-    @property
-    def needs_proprio(self) -> bool:
-        return "proprio" in self.inputs
-
     def act_batch(self, images: list[np.ndarray], instructions: list[str],
                   wrist_images: Optional[Sequence[np.ndarray]] = None,
                   proprios: Optional[Sequence[np.ndarray]] = None) -> np.ndarray:
@@ -53,7 +59,7 @@ class InProcessPolicy:
                                    proprios=proprios)
 
 
-class RemotePolicy:
+class RemotePolicy(_AsksForInputs):
     """One ``POST /act`` per observation (concurrently, as several robots would), through :class:`PolicyClient`.
 
     The model's inputs come from the server's ``/metadata`` (asked once, on first use); a server that does not
@@ -71,14 +77,6 @@ class RemotePolicy:
         if self._inputs is None:
             self._inputs = self.client.metadata().get("inputs") or {"image": "", "instruction": ""}
         return self._inputs
-
-    @property
-    def needs_wrist(self) -> bool:
-        return "image_wrist" in self.inputs
-
-    @property
-    def needs_proprio(self) -> bool:
-        return "proprio" in self.inputs
 
     def act_batch(self, images: list[np.ndarray], instructions: list[str],
                   wrist_images: Optional[Sequence[np.ndarray]] = None,
