@@ -75,7 +75,7 @@ def stage_calls(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: b
     decoder = model.compiled_decoder() if compiled else None
     vision = decoder.vision if decoder else model.vision_backbone
     pixels = pixels.to(model.vision_dtype)
-    proj_dtype = next(p.dtype for p in model.projector.parameters() if p.is_floating_point())
+    proj_dtype = model.projector_dtype
     with torch.inference_mode():
         patches = vision(pixels)
         projected = model.projector(patches.to(proj_dtype))

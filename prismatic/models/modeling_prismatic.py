@@ -140,9 +140,12 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         runner = self.__dict__.get("_vision_runner")
         patches = (self.vision_backbone if runner is None else runner)(views)
         patches = patches.reshape(batch, n * patches.shape[1], patches.shape[2])
-        # bf16 towers may feed an fp32 projector (and int8 projectors keep float biases)
-        dtype = next(p.dtype for p in self.projector.parameters() if p.is_floating_point())
-        return self.projector(patches.to(dtype))
+        return self.projector(patches.to(self.projector_dtype))  # bf16 towers may feed an fp32 projector
+
+    @property
+    def projector_dtype(self) -> torch.dtype:
+        """The projector's float dtype (an int8 projector keeps float biases)."""
+        return next(p.dtype for p in self.projector.parameters() if p.is_floating_point())
 
     @contextmanager
     def vision_runner(self, runner: Callable[[torch.Tensor], torch.Tensor] | None) -> Iterator[None]:
