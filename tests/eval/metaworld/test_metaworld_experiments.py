@@ -85,7 +85,7 @@ def test_runs_skips_finished_and_records_a_failure(tmp_path: Path, fake_quicksta
 
     table = (out / "table_validation.md").read_text()
     assert "| head | inputs | seed | window-open-v3 | drawer-open-v3 | mean |" in table
-    assert "| l1 K=8, execute 4 | +wrist | 100 | 50% ± 10 | 50% ± 10 | **50% ± 7** | 1.5 | 10.0 | 40.0 |" in table
+    assert "| l1 K=8, execute 4 | +wrist | 100 | 50% ± 10 | 50% ± 10 | **50% ± 7** | 1.5 | - | 10.0 | 40.0 |" in table
     assert "| tokens K=1 | +wrist +proprio | 100 | - | - | failed (quickstart: exit code 3) |" in table
     assert "FAILED metaworld-wrist-proprio seed 100" in (out / "runner.log").read_text()
 
@@ -125,7 +125,10 @@ def test_mean_row_over_seeds() -> None:
         return {"variant": "metaworld", "seed": seed, "status": "ok", "speed": {"batch": {"1": {"actions_per_s": 2.0},
                                                                                        "8": {"actions_per_s": 8.0}}},
                 "results": {"tasks": {"drawer-open-v3": {"success_rate": rate, "stderr": 0.1}},
-                            "mean_success_rate": rate, "mean_success_stderr": 0.1, "train_minutes": 20.0}}
+                            "mean_success_rate": rate, "mean_success_stderr": 0.1, "train_minutes": 20.0,
+                            "end_to_end_minutes": 30.0 + 10 * seed}}
 
     table = experiments.format_table([record(0, 0.5), record(1, 1.0)], {})
-    assert "| tokens K=1 | third-person | mean of 2 seeds | 75% | **75%** | 20.0 | 2.0 | 8.0 |" in table
+    assert "| tokens K=1 | third-person | 0 | 50% ± 10 | **50% ± 10** | 20.0 | 30.0 | 2.0 | 8.0 |" in table
+    assert ("| tokens K=1 | third-person | mean of 2 seeds (range) | 75% (50-100) | **75% (50-100)** | 20.0 | 35.0 | "
+            "2.0 | 8.0 |") in table
