@@ -6,6 +6,8 @@
     python scripts/bench_inference.py --model prism-dinosiglip-224px+7b     # on a GPU: bf16, int8, int4
     python scripts/bench_inference.py --stages --model prism-dinosiglip-224px+perf-llama --threads 1 \
         --variants fp32,bf16,bf16+compile,bf16/fp32 --batch-sizes 1,4,8    # where the time goes
+    python scripts/bench_inference.py --heads tokens l1 --action-chunk 8 --batch-sizes 1,8 --json heads.json \
+        --model tiny-dinosiglip+tiny-llama,prism-dinosiglip-224px+perf-llama   # the action heads, both sizes
 
 What is measured, and how: :mod:`prismatic.bench.inference`. Prints one row per precision (Hz of ``generate`` and
 of the fast path at batch 1, actions per second per batch size, peak and weights memory, token agreement with the
@@ -36,7 +38,9 @@ from prismatic.bench.inference import (
 
 def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", default=TINY_MODEL, help="named model config (prismatic.conf.models)")
+    parser.add_argument("--model", default=TINY_MODEL,
+                        help="named model config (prismatic.conf.models); with --heads, several comma-separated "
+                             f"(e.g. {TINY_MODEL},prism-dinosiglip-224px+perf-llama)")
     parser.add_argument("--device", default="auto", help="auto (cuda if available) | cpu | cuda | cuda:N")
     parser.add_argument("--precisions", default=None,
                         help="comma-separated; default fp32,bf16 on the CPU (+ int8,int4 with --quant), "
@@ -51,7 +55,8 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
     parser.add_argument("--heads", nargs="+", default=None, choices=["tokens", "tokens-parallel", "l1"],
-                        help="compare action heads instead of precisions (fp32; see prismatic/bench/heads.py)")
+                        help="compare action heads instead of precisions (in the first of --precisions, default "
+                             "fp32; see prismatic/bench/heads.py)")
     parser.add_argument("--action-chunk", type=int, default=8, help="actions per query of the chunked heads")
     parser.add_argument("--stages", action="store_true",
                         help="time each stage per --variants (see prismatic/bench/stages.py)")
@@ -113,8 +118,10 @@ def main(argv: Optional[list[str]] = None) -> list[Result]:
     if args.heads:
         from prismatic.bench.heads import print_heads_table, run_heads
 
-        rows = run_heads(args.model, args.heads, args.action_chunk, args.batch_sizes, args.iters, args.warmup,
-                         args.prompt_len, device, args.seed)
+        precision = args.precisions.split(",")[0].strip() if args.precisions else "fp32"
+        rows = [row for model in args.model.split(",")
+                for row in run_heads(model.strip(), args.heads, args.action_chunk, args.batch_sizes, args.iters,
+                                     args.warmup, args.prompt_len, device, args.seed, precision=precision)]
         print()
         print_heads_table(rows)
         if args.json:

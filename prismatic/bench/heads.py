@@ -4,6 +4,8 @@ timed in turn within one run (so a change in the machine's load affects them ali
 
 ``tokens`` is the release's head and predicts one action per query (``action_dim`` LLM passes); the other heads
 predict ``action_chunk`` actions per query (``tokens-parallel`` and ``l1``: one LLM pass for the whole chunk).
+Several models (the tiny one and the perf-sized one) go through the same function in one run, each in one precision
+(``fp32`` or ``bf16``, :func:`prismatic.models.precision.set_precision`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ ACTION_DIM = 7
 
 @dataclass
 class HeadResult:
+    model: str
+    precision: str
     head: str
     action_chunk: int
     batch: int
@@ -46,11 +50,15 @@ def head_model(model_id: str, head: str, chunk: int, device: torch.device, seed:
 
 
 def run_heads(model_id: str, heads: list[str], chunk: int, batch_sizes: list[int], iters: int, warmup: int,
-              prompt_len: int, device: torch.device, seed: int = 0, log: Callable[..., Any] = print
-              ) -> list[HeadResult]:
-    models = {head: head_model(model_id, head, 1 if head == "tokens" else chunk, device, seed) for head in heads}
+              prompt_len: int, device: torch.device, seed: int = 0, log: Callable[..., Any] = print,
+              precision: str = "fp32") -> list[HeadResult]:
+    """Time ``predict_action`` of each head on ``model_id`` at each batch size, the heads in turn."""
+    from prismatic.models.precision import DTYPES, set_precision
+
+    models = {head: set_precision(head_model(model_id, head, 1 if head == "tokens" else chunk, device, seed),
+                                  vision=precision, llm=precision) for head in heads}
     ids, pixels = make_inputs(next(iter(models.values())).config, max(batch_sizes), prompt_len, seed + 1)
-    ids, pixels = ids.to(device), pixels.to(device)
+    ids, pixels = ids.to(device), pixels.to(device, DTYPES[precision])
     results = []
     for batch in batch_sizes:
         calls = [lambda m=m: m.predict_action(input_ids=ids[:batch], pixel_values=pixels[:batch]) for m in
@@ -58,20 +66,21 @@ def run_heads(model_id: str, heads: list[str], chunk: int, batch_sizes: list[int
         for (head, model), seconds in zip(models.items(), median_seconds(calls, iters, warmup, device)):
             k = model.config.action_chunk
             passes = 1 if head != "tokens" else k * ACTION_DIM
-            results.append(HeadResult(head, k, batch, seconds, batch * k / seconds, passes))
-        log(f"# batch {batch} done", flush=True)
+            results.append(HeadResult(model_id, precision, head, k, batch, seconds, batch * k / seconds, passes))
+        log(f"# {model_id} ({precision}), batch {batch} done", flush=True)
     return results
 
 
 def print_heads_table(results: list[HeadResult]) -> None:
-    print("| head | action chunk | batch | latency per query (s) | actions/s | LLM passes per query |")
-    print("|---|---|---|---|---|---|")
+    print("| model | precision | head | action chunk | batch | latency per query (s) | actions/s | LLM passes per query |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r.head} | {r.action_chunk} | {r.batch} | {r.latency_s:.4f} | {r.actions_per_s:.1f} | "
-              f"{r.llm_passes} |")
-    for batch in sorted({r.batch for r in results}):
-        rows = {r.head: r for r in results if r.batch == batch}
-        if "tokens" in rows:
-            ratios = ", ".join(f"{h} {r.actions_per_s / rows['tokens'].actions_per_s:.1f}x" for h, r in rows.items()
-                               if h != "tokens")
-            print(f"\nactions/s at batch {batch} relative to tokens: {ratios}")
+        print(f"| {r.model} | {r.precision} | {r.head} | {r.action_chunk} | {r.batch} | {r.latency_s:.4f} | "
+              f"{r.actions_per_s:.1f} | {r.llm_passes} |")
+    for model in dict.fromkeys(r.model for r in results):
+        for batch in sorted({r.batch for r in results if r.model == model}):
+            rows = {r.head: r for r in results if r.batch == batch and r.model == model}
+            if "tokens" in rows and len(rows) > 1:
+                ratios = ", ".join(f"{h} {r.actions_per_s / rows['tokens'].actions_per_s:.1f}x"
+                                   for h, r in rows.items() if h != "tokens")
+                print(f"\n{model}, batch {batch}: actions/s relative to tokens: {ratios}")
