@@ -43,8 +43,9 @@ class InProcessPolicy(_AsksForInputs):
     """The model's batched ``predict_action``, through the same :class:`~prismatic.serving.policy.Policy` (image
     checks, optional centre crop, state normalization) that the server uses."""
 
-    def __init__(self, model: Any, processor: Any, unnorm_key: str | None = None, center_crop: bool = False) -> None:
-        self.policy = Policy(model, processor, center_crop=center_crop)
+    def __init__(self, model: Any, processor: Any, unnorm_key: str | None = None, center_crop: bool = False,
+                 compile: bool = False) -> None:
+        self.policy = Policy(model, processor, center_crop=center_crop, compile=compile)
         self.unnorm_key = unnorm_key
 
     @property

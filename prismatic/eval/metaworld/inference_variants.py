@@ -1,0 +1,64 @@
+"""Closed-loop Meta-World success of one trained checkpoint under several ways of running it: precision per part
+(``fp32``, ``bf16``, ``bf16/fp32`` = bf16 towers before an fp32 LLM) and eager or compiled decoding, each on the same
+held-out goals. This is the agreement that matters for a faster inference path (issue 14: success within 5 points
+of fp32), where token agreement on random weights only checks the plumbing.
+
+Command line: ``scripts/eval_inference_variants.py``. The variant names are those of the stage benchmark
+(:class:`prismatic.bench.stages.Variant`). Every variant loads the checkpoint afresh in fp32 and then casts, so no
+variant inherits another's rounding.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+from prismatic.bench.stages import Variant
+
+
+def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str], tasks: Sequence[str],
+                                episodes_per_task: int, seed: int, *, execute_steps: Optional[int] = None,
+                                max_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
+                                log: Callable[[str], Any] = print) -> list[dict[str, Any]]:
+    """One row per variant: ``variant``, ``mean_success_rate``, ``mean_success_stderr``, ``tasks`` (rate per task),
+    ``returns`` (each episode's return, per task: where success ties, these still show whether two variants drove
+    the arm alike), ``eval_seconds`` (the closed-loop episodes) and ``warmup_seconds`` (a compiled variant compiles
+    here)."""
+    from prismatic.eval.metaworld.evaluate import evaluate
+    from prismatic.eval.policies import InProcessPolicy
+    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.models.precision import set_precision
+
+    parsed = [Variant.parse(v) for v in variants]  # every name is checked before the first long evaluation
+    rows = []
+    for variant in parsed:
+        model, processor = load_checkpoint(checkpoint)
+        set_precision(model, vision=variant.vision, llm=variant.llm)
+        policy = InProcessPolicy(model, processor, unnorm_key=unnorm_key, compile=variant.compiled)
+        warmup = policy.policy.warmup(timeout=None)
+        start = time.perf_counter()
+        result = evaluate(policy, tasks, episodes_per_task, max_steps, seed=seed, progress=False,
+                          execute_steps=execute_steps)
+        rows.append({"variant": variant.name, "mean_success_rate": result["mean_success_rate"],
+                     "mean_success_stderr": result["mean_success_stderr"],
+                     "tasks": {t: r["success_rate"] for t, r in result["tasks"].items()},
+                     "returns": {t: [e["return"] for e in r["per_episode"]] for t, r in result["tasks"].items()},
+                     "eval_seconds": time.perf_counter() - start, "warmup_seconds": warmup})
+        log(f"# {variant.name}: mean success {result['mean_success_rate']:.0%}")
+        policy.policy.close()
+    return rows
+
+
+def format_variants_table(rows: Sequence[dict[str, Any]]) -> str:
+    """A Markdown table: success per task and mean for each variant, and its difference to the first row."""
+    tasks = list(rows[0]["tasks"])
+    ref = rows[0]["mean_success_rate"]
+    lines = ["| variant | " + " | ".join(tasks) + f" | mean | vs {rows[0]['variant']} (points) | eval s | warm-up s |",
+             "|---" * (len(tasks) + 5) + "|"]
+    for r in rows:
+        cells = [f"{100 * r['tasks'][t]:.0f}%" for t in tasks]
+        lines.append(f"| {r['variant']} | " + " | ".join(cells) + f" | **{100 * r['mean_success_rate']:.0f}% ± "
+                     f"{100 * r['mean_success_stderr']:.0f}** | {100 * (r['mean_success_rate'] - ref):+.0f} | "
+                     f"{r['eval_seconds']:.0f} | {r['warmup_seconds']:.0f} |")
+    return "\n".join(lines)

@@ -1,0 +1,50 @@
+#!/usr/bin/env python
+"""Meta-World success of one trained checkpoint in several precisions, eager and compiled, on the same goals.
+
+    python scripts/eval_inference_variants.py --checkpoint quickstart_out/runs/metaworld/hf --seed 0 \
+        --variants fp32,bf16,bf16+compile,bf16/fp32 --threads 1 --json variants.json
+
+``--seed`` picks the held-out goals as the quick start does (evaluate on the seed the checkpoint was trained for).
+See :mod:`prismatic.eval.metaworld.inference_variants`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from prismatic.eval.metaworld.collect import DEFAULT_TASKS
+from prismatic.eval.metaworld.inference_variants import evaluate_inference_variants, format_variants_table
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a released-layout directory (runs/<run>/hf)")
+    parser.add_argument("--seed", type=int, required=True, help="the quick start's --seed of that checkpoint")
+    parser.add_argument("--variants", default="fp32,bf16,bf16+compile",
+                        help="PRECISION[/LLM_PRECISION][+compile], comma-separated; the first is the reference")
+    parser.add_argument("--tasks", default=DEFAULT_TASKS)
+    parser.add_argument("--episodes", type=int, default=20, help="held-out goals per task")
+    parser.add_argument("--execute-steps", type=int, default=None, help="actions of each chunk executed open-loop")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    from prismatic.eval.metaworld.env import ensure_headless_gl
+
+    ensure_headless_gl()
+    rows = evaluate_inference_variants(args.checkpoint, [v for v in args.variants.split(",") if v],
+                                       [t for t in args.tasks.split(",") if t], args.episodes, args.seed,
+                                       execute_steps=args.execute_steps)
+    print(format_variants_table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
