@@ -4,6 +4,8 @@
     python scripts/run_metaworld_experiments.py --phase validation --out mw_experiments
     # test: the chosen variant on seeds 0, 1, 2
     python scripts/run_metaworld_experiments.py --phase test --variant metaworld-l1-k8-x4-wrist --out mw_experiments
+    # the same, the three seeds at once (one torch thread each on 2 cores)
+    python scripts/run_metaworld_experiments.py --phase test --variant metaworld-wrist --jobs 3 --out mw_experiments
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
@@ -40,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated; default: 100 for validation, 0,1,2 for test")
     parser.add_argument("--quick", action="store_true", help="pass --quick to every quick start (plumbing check)")
     parser.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks (default: the quick start's)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="seeds run at once, each quick start with cores/jobs torch threads (default 1)")
     parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
                         help="a quick start running longer is killed and recorded as failed")
     args = parser.parse_args(argv)
@@ -55,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
                                   str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,
-                                  timeout_s=args.timeout_hours * 3600)
+                                  timeout_s=args.timeout_hours * 3600, jobs=args.jobs)
     except (ValueError, RuntimeError) as e:
         parser.error(str(e))
     print((args.out / f"table_{args.phase}.md").read_text())

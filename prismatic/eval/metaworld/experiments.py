@@ -20,6 +20,11 @@ is recorded with the tail of its log and the runner goes on with the next; the n
 of quick-start settings (so ``--quick`` numbers never land in a table of full runs). After every (variant, seed)
 the table ``OUT/table_<phase>.md`` is rewritten from the records, so it is current even while the runner works.
 
+With ``jobs > 1`` that many seeds run at once (each seed's variants still in order, so its demonstrations are
+collected once), and every quick start gets ``cores / jobs`` torch threads (``OMP_NUM_THREADS``) unless the caller
+set it: on 2 cores, three seeds as three one-thread processes keep both cores busy through the phases a single run
+leaves half idle (collection, evaluation), at the price of slower single runs.
+
 Phases follow the seed protocol of ``docs/results.md``: ``validation`` runs on seeds 100-102 only (every choice
 is made there; one seed per variant is the default), ``test`` on seeds 0-2 only (the chosen configuration, reported
 as it comes out).
@@ -35,6 +40,7 @@ import signal
 import subprocess
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
@@ -138,14 +144,22 @@ def _check_settings(out: Path, quickstart_args: Sequence[str]) -> None:
                          f"--out (or delete {path} if the settings differ only in form)")
 
 
-def _run_logged(cmd: Sequence[str], log_path: Path, timeout_s: float) -> int:
+#: The quick starts running now (several with ``jobs > 1``), so that stopping the runner takes them all down.
+_RUNNING: set[subprocess.Popen] = set()
+_RUNNING_LOCK = threading.Lock()
+
+
+def _run_logged(cmd: Sequence[str], log_path: Path, timeout_s: float, env: Optional[Mapping[str, str]] = None
+                ) -> int:
     """Run ``cmd`` in its own process group with stdout and stderr appended to ``log_path``; its exit code, or
     ``-9`` after killing the whole group (the trainer and server it started included) on time-out or interrupt."""
     with open(log_path, "a") as log:
         log.write(f"\n=== {datetime.datetime.now().isoformat(timespec='seconds')}: {' '.join(cmd)}\n")
         log.flush()
         proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+        with _RUNNING_LOCK:
+            _RUNNING.add(proc)
         try:
             return proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -155,6 +169,16 @@ def _run_logged(cmd: Sequence[str], log_path: Path, timeout_s: float) -> int:
         except BaseException:  # Ctrl-C / SIGTERM of the runner (_sigterm_as_exit): take the children down too
             _kill_group(proc)
             raise
+        finally:
+            with _RUNNING_LOCK:
+                _RUNNING.discard(proc)
+
+
+def _kill_running() -> None:
+    with _RUNNING_LOCK:
+        running = list(_RUNNING)
+    for proc in running:
+        _kill_group(proc)
 
 
 def _kill_group(proc: subprocess.Popen) -> None:
@@ -190,7 +214,8 @@ def record_path(out: Path, variant: Variant, seed: int) -> Path:
 
 def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequence[str],
             quickstart_args: Sequence[str] = (), measure: Measure = default_measure,
-            timeout_s: float = DEFAULT_TIMEOUT_H * 3600, log: Callable[[str], None] = print) -> dict[str, Any]:
+            timeout_s: float = DEFAULT_TIMEOUT_H * 3600, log: Callable[[str], None] = print,
+            env: Optional[Mapping[str, str]] = None) -> dict[str, Any]:
     """Run (or finish) one (variant, seed) and write its record; see the module docstring. Never raises for a
     failure of the variant itself: the record says what failed."""
     start = time.perf_counter()
@@ -199,7 +224,8 @@ def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequ
     results_path = seed_dir / f"results_{variant.name}.json"
     record: dict[str, Any] = {"variant": variant.name, "seed": seed, "phase": phase, "head": variant.head,
                               "action_chunk": variant.chunk, "execute_steps": variant.execute_steps,
-                              "inputs": variant.inputs, "quickstart_args": list(quickstart_args), "log": str(log_path)}
+                              "inputs": variant.inputs, "quickstart_args": list(quickstart_args), "log": str(log_path),
+                              "torch_threads": (env or {}).get("OMP_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS")}
 
     def failed(stage: str, error: str) -> dict[str, Any]:
         record.update(status="failed", stage=stage, error=error, log_tail=_tail(log_path),
@@ -215,7 +241,7 @@ def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequ
         seed_dir.mkdir(parents=True, exist_ok=True)
         cmd = [*quickstart, "--out", str(seed_dir), "--seed", str(seed), *variant.quickstart_args(), *quickstart_args]
         log(f"{variant.name} seed {seed}: running the quick start, log in {log_path}")
-        code = _run_logged(cmd, log_path, timeout_s)
+        code = _run_logged(cmd, log_path, timeout_s, env)
         if code != 0 or not results_path.is_file():
             why = f"exit code {code}" if code != -9 else f"killed after {timeout_s / 3600:.1f} h (or interrupted)"
             return failed("quickstart", why if code != 0 else f"exited 0 without writing {results_path}")
@@ -234,32 +260,57 @@ def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequ
 
 def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: Sequence[int], phase: str,
                     quickstart: Sequence[str], *, quickstart_args: Sequence[str] = (),
-                    measure: Measure = default_measure, timeout_s: float = DEFAULT_TIMEOUT_H * 3600
-                    ) -> list[dict[str, Any]]:
-    """Run every (variant, seed) not yet recorded as ``ok``, seed by seed; returns all their records and writes
-    ``OUT/table_<phase>.md``. ``quickstart`` is the command that starts the quick start (``[python,
-    vla_scripts/quickstart.py]``); ``quickstart_args`` go to every call (``--quick``, ``--tasks ...``)."""
+                    measure: Measure = default_measure, timeout_s: float = DEFAULT_TIMEOUT_H * 3600,
+                    jobs: int = 1) -> list[dict[str, Any]]:
+    """Run every (variant, seed) not yet recorded as ``ok``, ``jobs`` seeds at a time; returns all their records
+    (seed-major) and writes ``OUT/table_<phase>.md``. ``quickstart`` is the command that starts the quick start
+    (``[python, vla_scripts/quickstart.py]``); ``quickstart_args`` go to every call (``--quick``, ``--tasks ...``)."""
     check_seeds(phase, seeds)
     if not variants:
         raise ValueError("no variants to run")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
     out = Path(out).resolve()
     for sub in ("logs", "records"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     log = _Log(out / "runner.log")
+    env = ({} if jobs == 1 or "OMP_NUM_THREADS" in os.environ
+           else {"OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 1) // jobs))})
+    table_lock, stop = threading.Lock(), threading.Event()
+
+    def run_seed(seed: int) -> list[dict[str, Any]]:
+        records = []
+        for variant in variants:  # the first variant collects the seed's demonstrations, the rest reuse them
+            if stop.is_set():
+                break
+            path = record_path(out, variant, seed)
+            if path.is_file() and json.loads(path.read_text()).get("status") == "ok":
+                log(f"skipping {variant.name} seed {seed}: recorded in {path.name}")
+                records.append(json.loads(path.read_text()))
+            else:
+                records.append(run_one(out, variant, seed, phase, quickstart, quickstart_args, measure, timeout_s,
+                                       log, env))
+            with table_lock:
+                write_table(out, phase, variants, seeds)
+        return records
+
     with _exclusive(out), _sigterm_as_exit():
         _check_settings(out, quickstart_args)
-        log(f"{phase}: {len(variants)} variant(s) x seeds {list(seeds)} in {out}")
-        records = []
-        for seed in seeds:  # seed-major: the first variant collects the seed's demonstrations, the rest reuse them
-            for variant in variants:
-                path = record_path(out, variant, seed)
-                if path.is_file() and json.loads(path.read_text()).get("status") == "ok":
-                    log(f"skipping {variant.name} seed {seed}: recorded in {path.name}")
-                    records.append(json.loads(path.read_text()))
-                else:
-                    records.append(run_one(out, variant, seed, phase, quickstart, quickstart_args, measure,
-                                           timeout_s, log))
-                write_table(out, phase, variants, seeds)
+        log(f"{phase}: {len(variants)} variant(s) x seeds {list(seeds)} in {out}"
+            + (f", {jobs} seeds at a time ({env.get('OMP_NUM_THREADS', 'the caller set OMP_NUM_THREADS')} torch "
+               f"threads each)" if jobs > 1 else ""))
+        if jobs == 1:
+            records = [r for seed in seeds for r in run_seed(seed)]
+        else:
+            pool = ThreadPoolExecutor(max_workers=jobs)
+            try:
+                records = [r for rs in pool.map(run_seed, seeds) for r in rs]
+            except BaseException:  # stopped: no new quick starts, and the running ones go down with the runner
+                stop.set()
+                _kill_running()
+                raise
+            finally:
+                pool.shutdown(wait=True)
         failed = [f"{r['variant']} seed {r['seed']}" for r in records if r["status"] != "ok"]
         log(f"{phase} finished: {len(records) - len(failed)} ok, {len(failed)} failed {failed or ''}; table in "
             f"{out / f'table_{phase}.md'}")

@@ -17,7 +17,7 @@ from prismatic.eval.metaworld import variants as variants_module
 from prismatic.eval.metaworld.variants import Variant
 
 FAKE_QUICKSTART = textwrap.dedent('''
-    import argparse, importlib.util, json, pathlib, sys, time
+    import argparse, importlib.util, json, os, pathlib, sys, time
 
     # variants.py by its path: importing the prismatic package would cost seconds (transformers)
     spec = importlib.util.spec_from_file_location("variants", VARIANTS_PY)
@@ -34,6 +34,10 @@ FAKE_QUICKSTART = textwrap.dedent('''
     out = pathlib.Path(a.out)
     with open(out.parent / "calls.txt", "a") as f:
         f.write(" ".join(sys.argv[1:]) + "\\n")
+    if os.environ.get("FAKE_SLEEP"):  # concurrency check: each run says when it ran and with how many threads
+        begin = time.time()
+        time.sleep(float(os.environ["FAKE_SLEEP"]))
+        (out / "ran.json").write_text(json.dumps([begin, time.time(), os.environ.get("OMP_NUM_THREADS")]))
     if a.proprio and not a.wrist:
         time.sleep(60)  # hangs: the runner's time-out kills it
     if a.proprio:
@@ -132,3 +136,52 @@ def test_mean_row_over_seeds() -> None:
     assert "| tokens K=1 | third-person | 0 | 50% ± 10 | **50% ± 10** | 20.0 | 30.0 | 2.0 | 8.0 |" in table
     assert ("| tokens K=1 | third-person | mean of 2 seeds (range) | 75% (50-100) | **75% (50-100)** | 20.0 | 35.0 | "
             "2.0 | 8.0 |") in table
+
+
+def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_quickstart: list[str],
+                                                          monkeypatch) -> None:
+    monkeypatch.setenv("FAKE_SLEEP", "3")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(experiments.os, "cpu_count", lambda: 6)
+    out = tmp_path / "exp"
+    records = experiments.run_experiments(out, [Variant(wrist=True)], [0, 1, 2], "test", fake_quickstart,
+                                          measure=_Timing(), jobs=3)
+    assert [(r["seed"], r["status"], r["torch_threads"]) for r in records] == [(0, "ok", "2"), (1, "ok", "2"),
+                                                                               (2, "ok", "2")]
+    spans = [json.loads((out / f"seed{s}" / "ran.json").read_text()) for s in (0, 1, 2)]
+    assert all(threads == "2" for *_, threads in spans)
+    assert max(begin for begin, *_ in spans) < min(end for _, end, _ in spans)  # all three were running at once
+    assert "mean of 3 seeds (range)" in (out / "table_test.md").read_text()
+    with pytest.raises(ValueError, match="jobs"):
+        experiments.run_experiments(out, [Variant()], [0], "test", fake_quickstart, measure=_Timing(), jobs=0)
+
+
+def test_stopping_a_parallel_runner_takes_every_running_quick_start_down(tmp_path: Path,
+                                                                         fake_quickstart: list[str]) -> None:
+    import os
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "exp"
+    runner = textwrap.dedent(f"""
+        import sys
+        from prismatic.eval.metaworld import experiments
+        from prismatic.eval.metaworld.variants import Variant
+        experiments.run_experiments({str(out)!r}, [Variant()], [0, 1], "test", {fake_quickstart!r},
+                                    measure=lambda c, v: {{}}, jobs=2)
+    """)
+    children = ["pgrep", "-f", f"fake_quickstart.py --out {out}"]
+    proc = subprocess.Popen([sys.executable, "-c", runner], env={**os.environ, "FAKE_SLEEP": "120"})
+    try:
+        deadline = time.time() + 120
+        while len(_calls(out)) < 2 and time.time() < deadline:  # both quick starts have started
+            time.sleep(0.2)
+        assert len(subprocess.run(children, capture_output=True, text=True).stdout.split()) == 2
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) != 0
+        time.sleep(0.5)
+        assert subprocess.run(children, capture_output=True).returncode == 1  # none left
+    finally:
+        proc.kill()
+        subprocess.run(["pkill", "-f", f"fake_quickstart.py --out {out}"])
