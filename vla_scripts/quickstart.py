@@ -69,9 +69,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="the model also sees the wrist camera (--vla.camera_views '[primary, wrist]')")
     parser.add_argument("--proprio", action="store_true",
                         help="the model also reads the 4-D robot state (--vla.proprio_dim 4)")
+    parser.add_argument("--lr-schedule", default="cosine", choices=["cosine", "constant"],
+                        help="cosine: the recipe's warm-up and cosine decay; constant: the paper's constant rate")
     args = parser.parse_args(argv)
     try:
-        args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio)
+        args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
+                               args.lr_schedule)
     except ValueError as e:
         parser.error(str(e))
     if args.quick:

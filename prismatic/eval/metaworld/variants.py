@@ -8,7 +8,8 @@ each other:
 
 - the training run ``runs/<run_name>``: ``metaworld`` for the first release's configuration (tokens head, K=1,
   the third-person camera only), else ``metaworld-<head>-k<K>``, then ``-wrist`` / ``-proprio`` for the inputs
-  (``metaworld-l1-k8-wrist-proprio``). ``execute_steps`` is an evaluation setting, so it is not in the run name:
+  (``metaworld-l1-k8-wrist-proprio``), then ``-constant-lr`` for the paper's constant learning rate instead of the
+  recipe's cosine decay. ``execute_steps`` is an evaluation setting, so it is not in the run name:
   variants that differ only there share one trained model;
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
   first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
@@ -27,20 +28,25 @@ HEADS = ("tokens", "tokens-parallel", "l1")
 PROPRIO_DIM = 4
 PREFIX = "metaworld"
 
+#: Learning-rate schedules a variant may train with: the recipe's (``tiny+mx-metaworld``: 100 warm-up steps, cosine
+#: decay to 0) and, after the same warm-up, the paper's constant rate, named ``-constant-lr``.
+SCHEDULES = {"cosine": None, "constant": "constant"}
+
 _NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
-                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?$")
+                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<constant>-constant-lr)?$")
 
 
 @dataclass(frozen=True)
 class Variant:
     """One quick-start configuration. ``execute_steps``: actions of each K-chunk executed open-loop before the
-    policy is queried again (``None``: all K)."""
+    policy is queried again (``None``: all K). ``lr_schedule``: ``cosine`` (the recipe's) or ``constant``."""
 
     head: str = "tokens"
     chunk: int = 1
     execute_steps: Optional[int] = None
     wrist: bool = False
     proprio: bool = False
+    lr_schedule: str = "cosine"
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -49,6 +55,8 @@ class Variant:
             raise ValueError(f"the action chunk must be >= 1, got {self.chunk}")
         if self.execute_steps is not None and not 1 <= self.execute_steps <= self.chunk:
             raise ValueError(f"execute_steps must be between 1 and the chunk ({self.chunk}), got {self.execute_steps}")
+        if self.lr_schedule not in SCHEDULES:
+            raise ValueError(f"unknown learning-rate schedule {self.lr_schedule!r}; use one of {list(SCHEDULES)}")
         if self.execute_steps == self.chunk:  # all of each chunk: the default, one name for both spellings
             object.__setattr__(self, "execute_steps", None)
 
@@ -58,7 +66,8 @@ class Variant:
 
     @property
     def _inputs_part(self) -> str:
-        return ("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
+        return (("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
+                + ("-constant-lr" if self.lr_schedule == "constant" else ""))
 
     @property
     def run_name(self) -> str:
@@ -85,7 +94,8 @@ class Variant:
     def head_label(self) -> str:
         """``tokens K=1`` / ``l1 K=8, execute 4``: for tables."""
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
-        return f"{self.head} K={self.chunk}{execute}"
+        schedule = ", constant lr" if self.lr_schedule == "constant" else ""
+        return f"{self.head} K={self.chunk}{execute}{schedule}"
 
     @property
     def inputs_label(self) -> str:
@@ -98,7 +108,8 @@ class Variant:
         args = ["--head", self.head, "--action-chunk", str(self.chunk)]
         if self.execute_steps is not None:
             args += ["--execute-steps", str(self.execute_steps)]
-        return args + (["--wrist"] if self.wrist else []) + (["--proprio"] if self.proprio else [])
+        args += (["--wrist"] if self.wrist else []) + (["--proprio"] if self.proprio else [])
+        return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
         """The ``vla_scripts/train.py`` flags of this variant's model (head, chunk, cameras, state size)."""
@@ -107,6 +118,8 @@ class Variant:
             args += ["--vla.camera_views", "[primary, wrist]"]
         if self.proprio:
             args += ["--vla.proprio_dim", str(PROPRIO_DIM)]
+        if SCHEDULES[self.lr_schedule]:
+            args += ["--vla.lr_schedule", SCHEDULES[self.lr_schedule]]
         return args
 
     @classmethod
@@ -120,4 +133,4 @@ class Variant:
         execute = match["execute"]
         return cls(head=match["head"] or "tokens", chunk=int(match["chunk"] or 1),
                    execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
-                   proprio=bool(match["proprio"]))
+                   proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine")

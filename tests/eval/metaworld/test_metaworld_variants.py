@@ -20,10 +20,16 @@ def test_names_and_flags() -> None:
     assert full.train_args() == ["--vla.action_head", "l1", "--vla.action_chunk", "8", "--vla.camera_views",
                                  "[primary, wrist]", "--vla.proprio_dim", "4"]
     assert Variant(wrist=True).name == "metaworld-wrist" and Variant("l1", 8, 8) == Variant("l1", 8)
+    constant = Variant(wrist=True, lr_schedule="constant")
+    assert constant.name == constant.run_name == "metaworld-wrist-constant-lr" and not constant.is_default
+    assert constant.quickstart_args()[-3:] == ["--wrist", "--lr-schedule", "constant"]
+    assert constant.train_args()[-2:] == ["--vla.lr_schedule", "constant"] and "lr" not in " ".join(default.train_args())
+    assert constant.head_label == "tokens K=1, constant lr"
 
 
 @pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
-                                     Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True)])
+                                     Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True),
+                                     Variant(lr_schedule="constant"), Variant("l1", 8, 4, True, True, "constant")])
 def test_names_read_back(variant: Variant) -> None:
     assert Variant.parse(variant.name) == variant
     assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
@@ -36,3 +42,5 @@ def test_bad_names_and_settings_say_what_is_wrong() -> None:
         Variant("l1", 4, 5)
     with pytest.raises(ValueError, match="unknown action head"):
         Variant("diffusion")
+    with pytest.raises(ValueError, match="learning-rate schedule"):
+        Variant(lr_schedule="linear")
