@@ -11,7 +11,6 @@ See :mod:`prismatic.eval.metaworld.inference_variants`.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
@@ -30,7 +29,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--episodes", type=int, default=20, help="held-out goals per task")
     parser.add_argument("--execute-steps", type=int, default=None, help="actions of each chunk executed open-loop")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
-    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--json", type=Path, default=None, help="the rows, rewritten after every variant")
     args = parser.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -39,10 +38,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ensure_headless_gl()
     rows = evaluate_inference_variants(args.checkpoint, [v for v in args.variants.split(",") if v],
                                        [t for t in args.tasks.split(",") if t], args.episodes, args.seed,
-                                       execute_steps=args.execute_steps)
+                                       execute_steps=args.execute_steps, json_path=args.json)
     print(format_variants_table(rows))
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2) + "\n")
     return rows
 
 

@@ -10,6 +10,7 @@ variant inherits another's rounding.
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
@@ -20,11 +21,13 @@ from prismatic.bench.stages import Variant
 def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str], tasks: Sequence[str],
                                 episodes_per_task: int, seed: int, *, execute_steps: Optional[int] = None,
                                 max_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
-                                log: Callable[[str], Any] = print) -> list[dict[str, Any]]:
+                                json_path: Optional[str | Path] = None, log: Callable[[str], Any] = print
+                                ) -> list[dict[str, Any]]:
     """One row per variant: ``variant``, ``mean_success_rate``, ``mean_success_stderr``, ``tasks`` (rate per task),
     ``returns`` (each episode's return, per task: where success ties, these still show whether two variants drove
     the arm alike), ``eval_seconds`` (the closed-loop episodes) and ``warmup_seconds`` (a compiled variant compiles
-    here)."""
+    here). With ``json_path`` the rows so far are written there after every variant, so a run stopped during a
+    long compiled variant keeps the finished ones."""
     from prismatic.eval.metaworld.evaluate import evaluate
     from prismatic.eval.policies import InProcessPolicy
     from prismatic.models.checkpoint import load_checkpoint
@@ -46,6 +49,8 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
                      "returns": {t: [e["return"] for e in r["per_episode"]] for t, r in result["tasks"].items()},
                      "eval_seconds": time.perf_counter() - start, "warmup_seconds": warmup})
         log(f"# {variant.name}: mean success {result['mean_success_rate']:.0%}")
+        if json_path is not None:
+            Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
         policy.policy.close()
     return rows
 

@@ -3,6 +3,7 @@ same episodes (so differences between variants are the variants'), bf16 runs, na
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -21,9 +22,10 @@ def metaworld_checkpoint(tmp_path_factory) -> Path:
     return save_checkpoint(model, processor, tmp_path_factory.mktemp("mw") / "hf")
 
 
-def test_variants_on_the_same_goals(metaworld_checkpoint: Path) -> None:
+def test_variants_on_the_same_goals(metaworld_checkpoint: Path, tmp_path: Path) -> None:
     rows = evaluate_inference_variants(metaworld_checkpoint, ["fp32", "bf16", "fp32"], TASKS, 2, seed=0,
-                                       max_steps=6, log=lambda *_: None)
+                                       max_steps=6, json_path=tmp_path / "rows.json", log=lambda *_: None)
+    assert json.loads((tmp_path / "rows.json").read_text()) == rows
     assert [r["variant"] for r in rows] == ["fp32", "bf16", "fp32"]
     assert rows[0]["returns"] == rows[2]["returns"] and rows[0]["tasks"] == rows[2]["tasks"]
     assert len(rows[1]["returns"]["drawer-open-v3"]) == 2
