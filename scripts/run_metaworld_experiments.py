@@ -6,6 +6,9 @@
     python scripts/run_metaworld_experiments.py --phase test --variant metaworld-l1-k8-x4-wrist --out mw_experiments
     # the same, the three seeds at once (one torch thread each on 2 cores)
     python scripts/run_metaworld_experiments.py --phase test --variant metaworld-wrist --jobs 3 --out mw_experiments
+    # longer training on the three validation seeds, in its own folder (the steps are part of OUT's settings)
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld --seeds 100,101,102 ...
+        ... --train-steps 3000 --jobs 3 --out mw_steps3000
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
@@ -42,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated; default: 100 for validation, 0,1,2 for test")
     parser.add_argument("--quick", action="store_true", help="pass --quick to every quick start (plumbing check)")
     parser.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks (default: the quick start's)")
+    parser.add_argument("--train-steps", type=int, default=None,
+                        help="training steps of every quick start (default: the recipe's 2,500); recorded in OUT, "
+                             "so runs with other steps need another --out")
     parser.add_argument("--jobs", type=int, default=1,
                         help="seeds run at once, each quick start with cores/jobs torch threads (default 1)")
     parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
@@ -56,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("the test phase runs one chosen variant: pass --variant NAME once")
     seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [100] if args.phase == "validation" else [0, 1, 2]
     quickstart_args = (["--quick"] if args.quick else []) + (["--tasks", args.tasks] if args.tasks else [])
+    quickstart_args += ["--train-steps", str(args.train_steps)] if args.train_steps else []
     try:
         records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
                                   str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,
