@@ -3,7 +3,7 @@ batch size, the latency of the vision towers, the projector, the LLM prefill, on
 ``predict_action``, actions per second, peak memory and token agreement with fp32 eager on fixed inputs.
 
 A variant is ``PRECISION[/LLM_PRECISION][+compile]``: ``fp32``, ``bf16``, ``bf16/fp32`` (bf16 towers and projector in
-front of an fp32 LLM), ``bf16+compile`` (:mod:`prismatic.models.decoding`'s compiled towers and decode step). Every
+front of an fp32 LLM), ``w8a8`` (int8 linear layers with dynamically quantized inputs, CPU), ``bf16+compile`` (:mod:`prismatic.models.decoding`'s compiled towers and decode step). Every
 variant is a copy of the same random-weight model, and every timing is a median over calls made in turn with the
 other variants' (so a change in the machine's load affects them alike). Compilation happens in the warm-up calls and
 is reported separately (``compile_s``).
@@ -20,7 +20,7 @@ import torch
 
 from prismatic.bench.heads import head_model
 from prismatic.bench.inference import make_inputs, median_seconds, peak_memory, reset_peak_memory
-from prismatic.models.precision import DTYPES, set_precision
+from prismatic.models.precision import CASTS, set_precision
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,8 @@ class Variant:
             raise ValueError(f"variant {name!r}: only '+compile' may follow the precision")
         vision, _, llm = base.partition("/")
         for p in (vision, llm or vision):
-            if p not in DTYPES:
-                raise ValueError(f"variant {name!r}: precision {p!r} is not one of {list(DTYPES)}")
+            if p not in CASTS:
+                raise ValueError(f"variant {name!r}: precision {p!r} is not one of {list(CASTS)}")
         return cls(vision, llm or vision, bool(plus))
 
     @property
@@ -125,8 +125,9 @@ def run_stages(model_id: str, variants: list[str], batch_sizes: list[int], iters
     parsed = [Variant.parse(v) for v in variants]
     base = head_model(model_id, "tokens", 1, device, seed)
     models = {}
-    for v in parsed:
-        models[v.name] = set_precision(copy.deepcopy(base), vision=v.vision, llm=v.llm)
+    for v in parsed:  # fp32 eager is the base itself: one full-size fp32 copy fewer in memory
+        plain = (v.vision, v.llm, v.compiled) == ("fp32", "fp32", False) and base not in models.values()
+        models[v.name] = base if plain else set_precision(copy.deepcopy(base), vision=v.vision, llm=v.llm)
     ids_all, pixels_all = make_inputs(base.config, max(batch_sizes), prompt_len, seed + 1)
     reference = {b: base.predict_action(input_ids=ids_all[:b], pixel_values=pixels_all[:b]) for b in batch_sizes}
     results = []

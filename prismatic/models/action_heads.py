@@ -28,6 +28,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from prismatic.models.precision import input_dtype
+
 HEADS = ("tokens", "tokens-parallel", "l1")
 PARALLEL_HEADS = ("tokens-parallel", "l1")
 
@@ -121,7 +123,7 @@ class L1RegressionHead(ActionHead):
 
     def _actions(self, hidden: torch.Tensor) -> torch.Tensor:
         steps = hidden.reshape(hidden.shape[0], self.chunk, self.action_dim * hidden.shape[-1])
-        return self.mlp(steps.to(self.mlp[1].weight.dtype)).float()
+        return self.mlp(steps.to(input_dtype(self.mlp))).float()
 
     def loss(self, hidden, targets, num_items):
         pred = self._actions(hidden)

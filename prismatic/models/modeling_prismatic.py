@@ -28,6 +28,7 @@ from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_acti
 from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
 from prismatic.models.decoding import DEFAULT_MAX_PROMPT_TOKENS, CompiledDecoder, align_prompts, greedy_tokens
+from prismatic.models.precision import input_dtype
 from prismatic.models.projectors import ProprioProjector, build_projector
 from prismatic.models.sequence import first_attended_index, splice_patches
 from prismatic.vla.action_tokenizer import ActionTokenizer
@@ -144,8 +145,9 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
 
     @property
     def projector_dtype(self) -> torch.dtype:
-        """The projector's float dtype (an int8 projector keeps float biases)."""
-        return next(p.dtype for p in self.projector.parameters() if p.is_floating_point())
+        """The projector's float dtype (an int8 projector keeps float biases; a w8a8 one has no float weights and
+        takes fp32)."""
+        return input_dtype(self.projector)
 
     @contextmanager
     def vision_runner(self, runner: Callable[[torch.Tensor], torch.Tensor] | None) -> Iterator[None]:
@@ -170,7 +172,7 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
             got = None if proprio is None else tuple(proprio.shape)
             raise ValueError(f"this model needs proprio of shape [B, {dim}] = [{pixel_values.shape[0]}, {dim}] "
                              f"(the normalized robot state), got {got}")
-        state = projector(proprio.to(device=projected.device, dtype=projector.fc1.weight.dtype))
+        state = projector(proprio.to(device=projected.device, dtype=input_dtype(projector)))
         return torch.cat([projected, state.to(projected.dtype)], dim=1)
 
     def forward(

@@ -1,7 +1,11 @@
 """Inference precision per part of the model: the vision towers with the projector, and the LLM with its heads.
 
 ``fp32``, ``bf16`` and ``fp16`` cast weights; ``int8`` / ``int4`` quantize the linear layers with bitsandbytes while
-loading (:func:`prismatic.models.checkpoint.load_checkpoint`). The parts may differ, e.g. bf16 towers (three quarters
+loading (:func:`prismatic.models.checkpoint.load_checkpoint`). ``w8a8`` is the CPU's int8 path: every linear layer
+of the part gets int8 weights (per output channel) and quantizes its input to int8 on each call (per tensor, from
+the input's range), so the matrix products run on the int8 dot-product units (AVX512-VNNI, AMX-INT8) through
+PyTorch's dynamically quantized ``Linear`` and oneDNN; everything else in that part (norms, attention, GELU) stays
+fp32. It needs no calibration data and works after loading, like a cast. The parts may differ, e.g. bf16 towers (three quarters
 of a CPU query's time) in front of an fp32 LLM: the model casts activations where the parts meet. On the CPU, bf16 is
 fast only with AVX512-BF16 or AMX units (:func:`cpu_bf16_report` says whether this one has them).
 """
@@ -15,7 +19,10 @@ import torch.nn as nn
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 QUANTIZED = ("int8", "int4")
-PRECISIONS = (*DTYPES, *QUANTIZED)
+#: int8 weights and dynamically quantized int8 activations on the CPU (:func:`quantize_w8a8`).
+W8A8 = "w8a8"
+CASTS = (*DTYPES, W8A8)  # what set_precision applies after loading
+PRECISIONS = (*CASTS, *QUANTIZED)
 
 
 def check_precision(name: str, what: str = "precision") -> str:
@@ -36,21 +43,58 @@ def llm_modules(model: nn.Module) -> list[nn.Module]:
 
 
 def set_precision(model: nn.Module, vision: str | None = None, llm: str | None = None) -> nn.Module:
-    """Cast the vision part and / or the LLM part of an unquantized model to ``fp32`` / ``bf16`` / ``fp16``."""
+    """Cast the vision part and / or the LLM part of an unquantized model to ``fp32`` / ``bf16`` / ``fp16``, or
+    quantize its linear layers to ``w8a8`` (CPU)."""
     for name, modules in ((vision, vision_modules(model)), (llm, llm_modules(model))):
         if name is None:
             continue
-        if name not in DTYPES:
-            raise ValueError(f"set_precision casts to {list(DTYPES)}; {name!r} is chosen at load time "
-                             f"(load_checkpoint(load_in_8bit=...) / deploy.py --precision {name})")
+        if name not in CASTS:
+            raise ValueError(f"set_precision applies {list(CASTS)}; {name!r} is chosen at load time "
+                             f"(load_checkpoint(load_in_8bit=...) / deploy.py --load_in_8bit)")
         for module in modules:
-            module.to(DTYPES[name])
+            if name == W8A8:
+                quantize_w8a8(module)
+            elif any(isinstance(m, _dynamic_linear()) for m in module.modules()):
+                raise ValueError(f"this part is already w8a8-quantized, which cannot be undone; load the checkpoint "
+                                 f"again to run it in {name}")
+            else:
+                module.to(DTYPES[name])
     return model
+
+
+def _dynamic_linear() -> type:
+    from torch.ao.nn.quantized.dynamic import Linear as DynamicLinear
+
+    return DynamicLinear
+
+
+def quantize_w8a8(module: nn.Module) -> nn.Module:
+    """Replace ``module``'s ``nn.Linear`` layers, in place, by int8 ones with dynamically quantized inputs (the rest
+    of the module becomes fp32). On the CPU only: these layers have no CUDA kernels. The quantized engine is set to
+    oneDNN where this torch has it (the fastest here, and the weights are packed for the engine in use)."""
+    import warnings
+
+    from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
+
+    if any(p.device.type != "cpu" for p in module.parameters()):
+        raise ValueError("w8a8 runs on the CPU only (PyTorch's dynamically quantized Linear has no CUDA kernels); "
+                         "use bf16 or bitsandbytes int8 / int4 on a GPU")
+    if "onednn" in torch.backends.quantized.supported_engines:
+        torch.backends.quantized.engine = "onednn"
+    if isinstance(module, nn.Linear):
+        raise ValueError("quantize_w8a8 quantizes the linear layers inside a module, not a bare nn.Linear")
+    module.float()
+    with warnings.catch_warnings():  # torch.ao.quantization announces its move to torchao; the kernels stay in torch
+        warnings.simplefilter("ignore")
+        quantize_dynamic(module, {nn.Linear: per_channel_dynamic_qconfig}, dtype=torch.qint8, inplace=True)
+    return module
 
 
 def part_precisions(model: nn.Module) -> dict[str, str]:
     """``{"vision": ..., "llm": ...}`` as the weights are now (``int8`` / ``int4`` for bitsandbytes layers)."""
     def of(modules: list[nn.Module]) -> str:
+        if any(isinstance(m, _dynamic_linear()) for module in modules for m in module.modules()):
+            return W8A8
         kinds = {type(m).__name__ for module in modules for m in module.modules()}
         if kinds & {"Linear4bit", "LinearNF4", "LinearFP4"}:
             return "int4"
@@ -60,6 +104,12 @@ def part_precisions(model: nn.Module) -> dict[str, str]:
         return {v: k for k, v in DTYPES.items()}.get(dtype, str(dtype))
 
     return {"vision": of(vision_modules(model)), "llm": of(llm_modules(model))}
+
+
+def input_dtype(module: nn.Module) -> torch.dtype:
+    """The float dtype ``module`` computes in: its first float parameter's, or fp32 when it has none (a w8a8 MLP,
+    whose weights are packed int8 and whose inputs are fp32)."""
+    return next((p.dtype for p in module.parameters() if p.is_floating_point()), torch.float32)
 
 
 def cpu_flags() -> set[str]:

@@ -6,6 +6,10 @@
     python vla_scripts/deploy.py --openvla_path DIR [--host 127.0.0.1] [--port 8000] [--api_key K]
                                  [--load_in_8bit | --load_in_4bit] [--dtype bf16] [--vision_dtype bf16]
                                  [--compile] [--center_crop]
+    python vla_scripts/deploy.py --openvla_path DIR --dtype w8a8 --compile     # the fastest CPU configuration
+
+``--dtype w8a8`` (CPU) loads fp32 and gives every linear layer int8 weights and dynamically quantized int8 inputs
+(:mod:`prismatic.models.precision`); ``--vision_dtype`` sets the towers + projector's precision apart from the LLM's.
 
 ``DIR`` is a checkpoint in the released layout (SPEC §4), or a hub id (``openvla/openvla-7b``: the local cache
 first, ``HF_HUB_OFFLINE=1`` honoured). The server binds loopback unless ``--host`` says
@@ -29,6 +33,7 @@ import draccus
 
 API_KEY_ENV = "OPENVLA_API_KEY"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+W8A8 = "w8a8"  # prismatic.models.precision.W8A8 (not imported here: torch loads only with a policy)
 
 logger = logging.getLogger("deploy")
 
@@ -43,8 +48,8 @@ class DeployConfig:
 
     load_in_8bit: bool = False                          # Quantize to 8 bits (bitsandbytes LLM.int8) while loading
     load_in_4bit: bool = False                          # Quantize to 4 bits (bitsandbytes NF4) while loading
-    dtype: str = "auto"                                 # auto (bf16 on CUDA, fp32 on CPU) | bf16 | fp16 | fp32
-    vision_dtype: str = "same"                          # same | bf16 | fp16 | fp32: the towers + projector's own
+    dtype: str = "auto"                                 # auto (bf16 on CUDA, fp32 on CPU) | bf16 | fp16 | fp32 | w8a8
+    vision_dtype: str = "same"                          # same | bf16 | fp16 | fp32 | w8a8: the towers + projector's
     compile: bool = False                               # Compiled towers + decode step (warmed up before serving)
     device: str = "auto"                                # auto (cuda if available) | cpu | cuda | cuda:N
     threads: int = 0                                    # torch CPU threads (0: torch's default, one per core)
@@ -72,7 +77,7 @@ def resolve_dtype(name: str, device: str) -> Any:
 
     if name == "auto":
         return torch.bfloat16 if device.startswith("cuda") else torch.float32
-    dtypes = {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32}
+    dtypes = {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32, W8A8: torch.float32}
     if name not in dtypes:
         raise ValueError(f"unknown dtype {name!r}; use one of {['auto', *dtypes]}")
     return dtypes[name]
@@ -99,15 +104,20 @@ def load_policy(cfg: DeployConfig) -> Any:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     dtype = resolve_dtype(cfg.dtype, device)
+    w8a8 = [part for part, name in (("llm", cfg.dtype), ("vision", cfg.vision_dtype)) if name == W8A8]
+    if w8a8 and (cfg.load_in_8bit or cfg.load_in_4bit or device != "cpu"):
+        raise ValueError("w8a8 is the CPU's int8 path for unquantized checkpoints: drop --load_in_8bit/4bit, or use "
+                         "--device cpu (on a GPU, bitsandbytes --load_in_8bit / --load_in_4bit quantize)")
+    if cfg.vision_dtype != "same" and (cfg.load_in_8bit or cfg.load_in_4bit):
+        raise ValueError("--vision_dtype applies to unquantized models; drop it or --load_in_8bit/4bit")
     model, processor = load_checkpoint(
         cfg.openvla_path, dtype=dtype, device=device, load_in_8bit=cfg.load_in_8bit, load_in_4bit=cfg.load_in_4bit
     )
-    if cfg.vision_dtype != "same":
-        if cfg.load_in_8bit or cfg.load_in_4bit:
-            raise ValueError("--vision_dtype applies to unquantized models; drop it or --load_in_8bit/4bit")
+    if cfg.vision_dtype != "same" or w8a8:
         from prismatic.models.precision import set_precision
 
-        set_precision(model, vision=cfg.vision_dtype)
+        vision = cfg.vision_dtype if cfg.vision_dtype != "same" else cfg.dtype if cfg.dtype == W8A8 else None
+        set_precision(model, vision=vision, llm=W8A8 if cfg.dtype == W8A8 else None)
     if device == "cpu" and torch_dtype_name(model) == "bf16":
         from prismatic.models.precision import cpu_bf16_report
 
