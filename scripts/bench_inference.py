@@ -6,6 +6,8 @@
     python scripts/bench_inference.py --model prism-dinosiglip-224px+7b     # on a GPU: bf16, int8, int4
     python scripts/bench_inference.py --stages --model prism-dinosiglip-224px+perf-llama --threads 1 \
         --variants fp32,bf16,bf16+compile,bf16/fp32 --batch-sizes 1,4,8    # where the time goes
+    python scripts/bench_inference.py --stages --model prism-dinosiglip-224px+perf-llama --threads 1 \
+        --variants fp32,bf16,w8a8,w8a8+compile --batch-sizes 1,8           # int8 linear layers (CPU)
     python scripts/bench_inference.py --heads tokens l1 --action-chunk 8 --batch-sizes 1,8 --json heads.json \
         --model tiny-dinosiglip+tiny-llama,prism-dinosiglip-224px+perf-llama   # the action heads, both sizes
 
@@ -103,11 +105,11 @@ def main(argv: Optional[list[str]] = None) -> list[Result]:
     print(f"# {args.model} on {device} ({machine_line(device)})")
     if args.stages:
         from prismatic.bench.stages import print_stages_table, run_stages
-        from prismatic.models.precision import cpu_bf16_report
+        from prismatic.models.precision import cpu_bf16_report, cpu_int8_report
 
         variants = [v.strip() for v in args.variants.split(",") if v.strip()]
         if device.type == "cpu":
-            print("# " + cpu_bf16_report()[1])
+            print("# " + cpu_bf16_report()[1] + "; " + cpu_int8_report()[1])
         rows = run_stages(args.model, variants, args.batch_sizes, args.iters, args.warmup, args.prompt_len, device,
                           args.seed)
         print()

@@ -229,7 +229,9 @@ def machine_line(device: torch.device) -> str:
     if device.type == "cuda":
         what = torch.cuda.get_device_name(device)
     else:
-        what = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads"
+        from prismatic.models.precision import cpu_model_name
+
+        what = f"{cpu_model_name()}, {torch.get_num_threads()} torch threads"
     return f"{what}; torch {torch.__version__}; python {platform.python_version()}"
 
 

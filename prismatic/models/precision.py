@@ -121,6 +121,29 @@ def cpu_flags() -> set[str]:
     return set(line.partition(":")[2].split())
 
 
+def cpu_model_name() -> str:
+    """The CPU's model name from ``/proc/cpuinfo`` (``platform.processor()`` elsewhere)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def cpu_int8_report() -> tuple[bool, str]:
+    """Whether this CPU has int8 dot-product units (what makes ``w8a8`` fast), and one line that says so."""
+    flags = cpu_flags()
+    units = [name for flag, name in (("amx_int8", "AMX-INT8"), ("avx512_vnni", "AVX512-VNNI"), ("avx_vnni", "AVX-VNNI"))
+             if flag in flags]
+    if units:
+        return True, f"int8 on this CPU: fast ({' and '.join(units)})"
+    return False, "int8 on this CPU: no VNNI or AMX units, so w8a8 will gain little over fp32"
+
+
 def cpu_bf16_report() -> tuple[bool, str]:
     """Whether this CPU multiplies bf16 matrices in hardware, and one line that says so."""
     flags = cpu_flags()

@@ -6,10 +6,11 @@
     python vla_scripts/deploy.py --openvla_path DIR [--host 127.0.0.1] [--port 8000] [--api_key K]
                                  [--load_in_8bit | --load_in_4bit] [--dtype bf16] [--vision_dtype bf16]
                                  [--compile] [--center_crop]
-    python vla_scripts/deploy.py --openvla_path DIR --dtype w8a8 --compile     # the fastest CPU configuration
+    python vla_scripts/deploy.py --openvla_path DIR --dtype w8a8               # int8 on a CPU (see below)
 
 ``--dtype w8a8`` (CPU) loads fp32 and gives every linear layer int8 weights and dynamically quantized int8 inputs
-(:mod:`prismatic.models.precision`); ``--vision_dtype`` sets the towers + projector's precision apart from the LLM's.
+(:mod:`prismatic.models.precision`): faster than bf16 on CPUs with AVX512-VNNI but no AMX, slower on AMX Xeons
+(docs/benchmarks.md); ``--vision_dtype`` sets the towers + projector's precision apart from the LLM's.
 
 ``DIR`` is a checkpoint in the released layout (SPEC §4), or a hub id (``openvla/openvla-7b``: the local cache
 first, ``HF_HUB_OFFLINE=1`` honoured). The server binds loopback unless ``--host`` says
@@ -118,6 +119,11 @@ def load_policy(cfg: DeployConfig) -> Any:
 
         vision = cfg.vision_dtype if cfg.vision_dtype != "same" else cfg.dtype if cfg.dtype == W8A8 else None
         set_precision(model, vision=vision, llm=W8A8 if cfg.dtype == W8A8 else None)
+    if w8a8:
+        from prismatic.models.precision import cpu_int8_report
+
+        fast, line = cpu_int8_report()
+        (logger.info if fast else logger.warning)(line)
     if device == "cpu" and torch_dtype_name(model) == "bf16":
         from prismatic.models.precision import cpu_bf16_report
 

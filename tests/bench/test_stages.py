@@ -11,6 +11,7 @@ from prismatic.bench.stages import Variant, print_stages_table, run_stages
 def test_variant_names_round_trip_and_bad_ones_fail() -> None:
     assert Variant.parse("bf16/fp32+compile") == Variant("bf16", "fp32", True)
     assert Variant.parse("bf16").name == "bf16" and Variant.parse("bf16/fp32").name == "bf16/fp32"
+    assert Variant.parse("w8a8/bf16+compile") == Variant("w8a8", "bf16", True)
     with pytest.raises(ValueError, match="int3"):
         Variant.parse("int3")
     with pytest.raises(ValueError, match=r"\+compile"):

@@ -7,7 +7,14 @@ import pytest
 import torch
 import torch.nn as nn
 
-from prismatic.models.precision import W8A8, part_precisions, quantize_w8a8, set_precision
+from prismatic.models.precision import (
+    W8A8,
+    cpu_flags,
+    cpu_int8_report,
+    part_precisions,
+    quantize_w8a8,
+    set_precision,
+)
 from prismatic.vla.prompting import vla_prompt
 from tiny_models import make_tiny_vla, random_image
 
@@ -108,3 +115,8 @@ def test_deploy_serves_w8a8_and_reports_it(tiny_vla_dir, rng) -> None:
     policy.close()
     with pytest.raises(ValueError, match="CPU's int8 path"):
         load("--dtype", "w8a8", "--load_in_8bit")
+
+
+def test_the_int8_check_names_the_units() -> None:
+    fast, line = cpu_int8_report()
+    assert line.startswith("int8 on this CPU: ") and fast == bool({"avx512_vnni", "avx_vnni", "amx_int8"} & cpu_flags())

@@ -1,5 +1,6 @@
 """Closed-loop Meta-World success of one trained checkpoint under several ways of running it: precision per part
-(``fp32``, ``bf16``, ``bf16/fp32`` = bf16 towers before an fp32 LLM) and eager or compiled decoding, each on the same
+(``fp32``, ``bf16``, ``bf16/fp32`` = bf16 towers before an fp32 LLM, ``w8a8`` = int8 linear layers) and eager or
+compiled decoding, each on the same
 held-out goals. This is the agreement that matters for a faster inference path (issue 14: success within 5 points
 of fp32), where token agreement on random weights only checks the plumbing.
 
