@@ -98,8 +98,9 @@ def stage_calls(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: b
 
 def decode_step_seconds(model: Any, ids: torch.Tensor, pixels: torch.Tensor, compiled: bool, iters: int,
                         sync: Callable[[], Any] = lambda: None) -> float:
-    """One decode step: the difference of greedy decoding ``1 + 2 * iters`` tokens and 1 token, over ``2 * iters``
-    (best of 3 each, so that the prefill's cost cancels; ``sync`` waits for a GPU)."""
+    """One decode step: the difference of greedy decoding ``1 + 8 * iters`` tokens and 1 token, over ``8 * iters``
+    (best of 3 each, so that the prefill's cost cancels; ``sync`` waits for a GPU). Enough steps that the difference
+    stands above the prefill's run-to-run noise, which at fp32 is larger than a few steps."""
     aligned, mask = model._left_align(ids, None)
     pv = pixels.to(model.vision_dtype)
     decoder = model.compiled_decoder() if compiled else None
@@ -115,7 +116,7 @@ def decode_step_seconds(model: Any, ids: torch.Tensor, pixels: torch.Tensor, com
         sync()
         return time.perf_counter() - start
 
-    n = 1 + 2 * iters
+    n = 1 + 8 * iters
     decode(n), decode(1)  # a compiled decoder compiles these cache lengths here
     return max(0.0, (min(decode(n) for _ in range(3)) - min(decode(1) for _ in range(3))) / (n - 1))
 
