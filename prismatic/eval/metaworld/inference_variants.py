@@ -40,19 +40,22 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
         model, processor = load_checkpoint(checkpoint)
         set_precision(model, vision=variant.vision, llm=variant.llm)
         policy = InProcessPolicy(model, processor, unnorm_key=unnorm_key, compile=variant.compiled)
-        warmup = policy.policy.warmup(timeout=None)
-        start = time.perf_counter()
-        result = evaluate(policy, tasks, episodes_per_task, max_steps, seed=seed, progress=False,
-                          execute_steps=execute_steps)
+        try:  # the policy's batching thread ends even when an evaluation fails
+            warmup = policy.policy.warmup(timeout=None)
+            start = time.perf_counter()
+            result = evaluate(policy, tasks, episodes_per_task, max_steps, seed=seed, progress=False,
+                              execute_steps=execute_steps)
+            eval_seconds = time.perf_counter() - start
+        finally:
+            policy.policy.close()
         rows.append({"variant": variant.name, "mean_success_rate": result["mean_success_rate"],
                      "mean_success_stderr": result["mean_success_stderr"],
                      "tasks": {t: r["success_rate"] for t, r in result["tasks"].items()},
                      "returns": {t: [e["return"] for e in r["per_episode"]] for t, r in result["tasks"].items()},
-                     "eval_seconds": time.perf_counter() - start, "warmup_seconds": warmup})
+                     "eval_seconds": eval_seconds, "warmup_seconds": warmup})
         log(f"# {variant.name}: mean success {result['mean_success_rate']:.0%}")
         if json_path is not None:
             Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
-        policy.policy.close()
     return rows
 
 
