@@ -1,0 +1,34 @@
+"""The Meta-World runner's command line hands its quick-start settings to every run (scripts/run_metaworld_experiments.py)."""
+
+from __future__ import annotations
+
+import importlib.util
+
+from repo_scripts import REPO
+
+
+def load_runner():
+    spec = importlib.util.spec_from_file_location("run_metaworld_experiments", REPO / "scripts/run_metaworld_experiments.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_train_steps_and_tasks_reach_every_quick_start(tmp_path, monkeypatch) -> None:
+    runner = load_runner()
+    seen = {}
+
+    def fake_run(out, variants, seeds, phase, quickstart, quickstart_args, timeout_s, jobs):
+        seen.update(variants=[v.name for v in variants], seeds=seeds, phase=phase, args=quickstart_args, jobs=jobs)
+        (out / f"table_{phase}.md").write_text("table\n")
+        return [{"status": "ok"}]
+
+    monkeypatch.setattr(runner, "run_experiments", fake_run)
+    tmp_path.mkdir(exist_ok=True)
+    code = runner.main(["--phase", "validation", "--variant", "metaworld", "--seeds", "100,101,102", "--train-steps",
+                        "3000", "--tasks", "drawer-open-v3", "--jobs", "3", "--out", str(tmp_path)])
+    assert code == 0
+    assert seen == {"variants": ["metaworld"], "seeds": [100, 101, 102], "phase": "validation",
+                    "args": ["--tasks", "drawer-open-v3", "--train-steps", "3000"], "jobs": 3}
+    runner.main(["--phase", "test", "--variant", "metaworld", "--out", str(tmp_path)])
+    assert seen["args"] == [] and seen["seeds"] == [0, 1, 2]
