@@ -3,8 +3,9 @@ batch size, the latency of the vision towers, the projector, the LLM prefill, on
 ``predict_action``, actions per second, peak memory and token agreement with fp32 eager on fixed inputs.
 
 A variant is ``PRECISION[/LLM_PRECISION][+compile]``: ``fp32``, ``bf16``, ``bf16/fp32`` (bf16 towers and projector in
-front of an fp32 LLM), ``w8a8`` (int8 linear layers with dynamically quantized inputs, CPU), ``bf16+compile`` (:mod:`prismatic.models.decoding`'s compiled towers and decode step). Every
-variant is a copy of the same random-weight model, and every timing is a median over calls made in turn with the
+front of an fp32 LLM), ``w8a8`` (int8 linear layers with dynamically quantized inputs, CPU), ``bf16+compile``
+(:mod:`prismatic.models.decoding`'s compiled towers and decode step). Every variant is the same random-weight model
+(fp32 eager the model itself, the others copies), and every timing is a median over calls made in turn with the
 other variants' (so a change in the machine's load affects them alike). Compilation happens in the warm-up calls and
 is reported separately (``compile_s``).
 """

@@ -5,8 +5,8 @@ loading (:func:`prismatic.models.checkpoint.load_checkpoint`). ``w8a8`` is the C
 of the part gets int8 weights (per output channel) and quantizes its input to int8 on each call (per tensor, from
 the input's range), so the matrix products run on the int8 dot-product units (AVX512-VNNI, AMX-INT8) through
 PyTorch's dynamically quantized ``Linear`` and oneDNN; everything else in that part (norms, attention, GELU) stays
-fp32. It needs no calibration data and works after loading, like a cast. The parts may differ, e.g. bf16 towers (three quarters
-of a CPU query's time) in front of an fp32 LLM: the model casts activations where the parts meet. On the CPU, bf16 is
+fp32. It needs no calibration data and works after loading, like a cast. The parts may differ, e.g. bf16 towers
+(three quarters of a CPU query's time) in front of an fp32 LLM: the model casts activations where the parts meet. On the CPU, bf16 is
 fast only with AVX512-BF16 or AMX units (:func:`cpu_bf16_report` says whether this one has them).
 """
 
@@ -54,7 +54,7 @@ def set_precision(model: nn.Module, vision: str | None = None, llm: str | None =
         for module in modules:
             if name == W8A8:
                 quantize_w8a8(module)
-            elif any(isinstance(m, _dynamic_linear()) for m in module.modules()):
+            elif is_w8a8(module):
                 raise ValueError(f"this part is already w8a8-quantized, which cannot be undone; load the checkpoint "
                                  f"again to run it in {name}")
             else:
@@ -62,10 +62,11 @@ def set_precision(model: nn.Module, vision: str | None = None, llm: str | None =
     return model
 
 
-def _dynamic_linear() -> type:
+def is_w8a8(module: nn.Module) -> bool:
+    """Whether ``module`` holds linear layers that :func:`quantize_w8a8` replaced."""
     from torch.ao.nn.quantized.dynamic import Linear as DynamicLinear
 
-    return DynamicLinear
+    return any(isinstance(m, DynamicLinear) for m in module.modules())
 
 
 def quantize_w8a8(module: nn.Module) -> nn.Module:
@@ -79,10 +80,10 @@ def quantize_w8a8(module: nn.Module) -> nn.Module:
     if any(p.device.type != "cpu" for p in module.parameters()):
         raise ValueError("w8a8 runs on the CPU only (PyTorch's dynamically quantized Linear has no CUDA kernels); "
                          "use bf16 or bitsandbytes int8 / int4 on a GPU")
-    if "onednn" in torch.backends.quantized.supported_engines:
-        torch.backends.quantized.engine = "onednn"
     if isinstance(module, nn.Linear):
         raise ValueError("quantize_w8a8 quantizes the linear layers inside a module, not a bare nn.Linear")
+    if "onednn" in torch.backends.quantized.supported_engines:
+        torch.backends.quantized.engine = "onednn"
     module.float()
     with warnings.catch_warnings():  # torch.ao.quantization announces its move to torchao; the kernels stay in torch
         warnings.simplefilter("ignore")
@@ -93,7 +94,7 @@ def quantize_w8a8(module: nn.Module) -> nn.Module:
 def part_precisions(model: nn.Module) -> dict[str, str]:
     """``{"vision": ..., "llm": ...}`` as the weights are now (``int8`` / ``int4`` for bitsandbytes layers)."""
     def of(modules: list[nn.Module]) -> str:
-        if any(isinstance(m, _dynamic_linear()) for module in modules for m in module.modules()):
+        if any(is_w8a8(module) for module in modules):
             return W8A8
         kinds = {type(m).__name__ for module in modules for m in module.modules()}
         if kinds & {"Linear4bit", "LinearNF4", "LinearFP4"}:
@@ -112,26 +113,25 @@ def input_dtype(module: nn.Module) -> torch.dtype:
     return next((p.dtype for p in module.parameters() if p.is_floating_point()), torch.float32)
 
 
-def cpu_flags() -> set[str]:
+def _cpuinfo(key: str) -> str:
+    """The value of ``key`` in the first processor's ``/proc/cpuinfo`` entry ("" where there is none)."""
     try:
-        text = Path("/proc/cpuinfo").read_text()
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
-        return set()
-    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
-    return set(line.partition(":")[2].split())
+        return ""
+    line = next((ln for ln in lines if ln.startswith(key)), "")
+    return line.partition(":")[2].strip()
+
+
+def cpu_flags() -> set[str]:
+    return set(_cpuinfo("flags").split())
 
 
 def cpu_model_name() -> str:
     """The CPU's model name from ``/proc/cpuinfo`` (``platform.processor()`` elsewhere)."""
     import platform
 
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.partition(":")[2].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 def cpu_int8_report() -> tuple[bool, str]:

@@ -105,7 +105,7 @@ def load_policy(cfg: DeployConfig) -> Any:
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     dtype = resolve_dtype(cfg.dtype, device)
-    w8a8 = [part for part, name in (("llm", cfg.dtype), ("vision", cfg.vision_dtype)) if name == W8A8]
+    w8a8 = W8A8 in (cfg.dtype, cfg.vision_dtype)
     if w8a8 and (cfg.load_in_8bit or cfg.load_in_4bit or device != "cpu"):
         raise ValueError("w8a8 is the CPU's int8 path for unquantized checkpoints: drop --load_in_8bit/4bit, or use "
                          "--device cpu (on a GPU, bitsandbytes --load_in_8bit / --load_in_4bit quantize)")

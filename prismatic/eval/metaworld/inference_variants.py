@@ -1,8 +1,7 @@
 """Closed-loop Meta-World success of one trained checkpoint under several ways of running it: precision per part
 (``fp32``, ``bf16``, ``bf16/fp32`` = bf16 towers before an fp32 LLM, ``w8a8`` = int8 linear layers) and eager or
-compiled decoding, each on the same
-held-out goals. This is the agreement that matters for a faster inference path (issue 14: success within 5 points
-of fp32), where token agreement on random weights only checks the plumbing.
+compiled decoding, each on the same held-out goals. This is the agreement that matters for a faster inference path
+(issue 14: success within 5 points of fp32), where token agreement on random weights only checks the plumbing.
 
 Command line: ``scripts/eval_inference_variants.py``. The variant names are those of the stage benchmark
 (:class:`prismatic.bench.stages.Variant`). Every variant loads the checkpoint afresh in fp32 and then casts, so no
