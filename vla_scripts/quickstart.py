@@ -1,7 +1,7 @@
 """The main job on its embedded tiny default: a tiny VLA learns Meta-World tasks from pixels and language.
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
-        [--head tokens|l1 --action-chunk K --execute-steps E] [--wrist] [--proprio]
+        [--head tokens|l1 --action-chunk K --execute-steps E] [--wrist] [--proprio] [--image-aug]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
    RLDS dataset with tensorflow-datasets (``OUT/data/metaworld_mt``: primary and wrist frames, state, actions);
@@ -69,12 +69,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="the model also sees the wrist camera (--vla.camera_views '[primary, wrist]')")
     parser.add_argument("--proprio", action="store_true",
                         help="the model also reads the 4-D robot state (--vla.proprio_dim 4)")
+    parser.add_argument("--image-aug", action="store_true",
+                        help="train with SPEC §5's image augmentation and evaluate on the centre crop")
     parser.add_argument("--lr-schedule", default="cosine", choices=["cosine", "constant"],
                         help="cosine: the recipe's warm-up and cosine decay; constant: the paper's constant rate")
     args = parser.parse_args(argv)
     try:
         args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
-                               args.lr_schedule)
+                               args.lr_schedule, args.image_aug)
     except ValueError as e:
         parser.error(str(e))
     if args.quick:
@@ -167,10 +169,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(checkpoint: Path) -> tuple[subprocess.Popen, str]:
+def start_server(checkpoint: Path, center_crop: bool = False) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     proc = subprocess.Popen([sys.executable, str(ROOT / "vla_scripts/deploy.py"), "--openvla_path", str(checkpoint),
-                             "--port", str(port)])
+                             "--port", str(port), "--center_crop", str(center_crop).lower()])
     url = f"http://127.0.0.1:{port}"
     from prismatic.serving.client import PolicyClient
 
@@ -210,13 +212,14 @@ def main(argv: list[str] | None = None) -> dict:
 
     server = None
     if args.serve and not args.policy_url:
-        server, args.policy_url = start_server(run_dir / "hf")
+        server, args.policy_url = start_server(run_dir / "hf", center_crop=variant.image_aug)
     try:
         if args.policy_url:
             policy, how = RemotePolicy(args.policy_url, unnorm_key=UNNORM_KEY), f"policy server {args.policy_url}"
         else:
             model, processor = load_checkpoint(run_dir / "hf")
-            policy, how = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY), "in-process predict_action"
+            policy = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY, center_crop=variant.image_aug)
+            how = "in-process predict_action"
         print(f"[3/4] evaluating the VLA {variant.name} ({how}) on {args.eval_episodes} held-out goals per task")
         default = variant.is_default  # the default run keeps the paths of the first release
         vla = evaluate(policy, tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed,
@@ -253,6 +256,7 @@ def main(argv: list[str] | None = None) -> dict:
         "action_chunk": variant.chunk,
         "execute_steps": variant.execute_steps,
         "inputs": variant.inputs,
+        "image_aug": variant.image_aug,
         "checkpoint": str(run_dir / "hf"),
         "settings": {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "eval_episodes": args.eval_episodes,
                      "train_steps": args.train_steps, "eval_max_steps": args.eval_max_steps, "quick": args.quick},

@@ -8,8 +8,9 @@ each other:
 
 - the training run ``runs/<run_name>``: ``metaworld`` for the first release's configuration (tokens head, K=1,
   the third-person camera only), else ``metaworld-<head>-k<K>``, then ``-wrist`` / ``-proprio`` for the inputs
-  (``metaworld-l1-k8-wrist-proprio``), then ``-constant-lr`` for the paper's constant learning rate instead of the
-  recipe's cosine decay. ``execute_steps`` is an evaluation setting, so it is not in the run name:
+  (``metaworld-l1-k8-wrist-proprio``), then ``-aug`` for training with SPEC §5's image augmentation (evaluated on
+  the centre crop), then ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine
+  decay. ``execute_steps`` is an evaluation setting, so it is not in the run name:
   variants that differ only there share one trained model;
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
   first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
@@ -33,13 +34,15 @@ PREFIX = "metaworld"
 SCHEDULES = {"cosine": None, "constant": "constant"}
 
 _NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
-                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<constant>-constant-lr)?$")
+                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?P<constant>-constant-lr)?$")
 
 
 @dataclass(frozen=True)
 class Variant:
     """One quick-start configuration. ``execute_steps``: actions of each K-chunk executed open-loop before the
-    policy is queried again (``None``: all K). ``lr_schedule``: ``cosine`` (the recipe's) or ``constant``."""
+    policy is queried again (``None``: all K). ``lr_schedule``: ``cosine`` (the recipe's) or ``constant``.
+    ``image_aug``: train with SPEC §5's augmentation (random 90 %-area crops, colour jitter) and evaluate on the
+    centre crop of the same area, as the release does for its augmented fine-tunes."""
 
     head: str = "tokens"
     chunk: int = 1
@@ -47,6 +50,7 @@ class Variant:
     wrist: bool = False
     proprio: bool = False
     lr_schedule: str = "cosine"
+    image_aug: bool = False
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -67,7 +71,7 @@ class Variant:
     @property
     def _inputs_part(self) -> str:
         return (("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
-                + ("-constant-lr" if self.lr_schedule == "constant" else ""))
+                + ("-aug" if self.image_aug else "") + ("-constant-lr" if self.lr_schedule == "constant" else ""))
 
     @property
     def run_name(self) -> str:
@@ -95,7 +99,8 @@ class Variant:
         """``tokens K=1`` / ``l1 K=8, execute 4``: for tables."""
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
         schedule = ", constant lr" if self.lr_schedule == "constant" else ""
-        return f"{self.head} K={self.chunk}{execute}{schedule}"
+        aug = ", image aug" if self.image_aug else ""
+        return f"{self.head} K={self.chunk}{execute}{aug}{schedule}"
 
     @property
     def inputs_label(self) -> str:
@@ -109,6 +114,7 @@ class Variant:
         if self.execute_steps is not None:
             args += ["--execute-steps", str(self.execute_steps)]
         args += (["--wrist"] if self.wrist else []) + (["--proprio"] if self.proprio else [])
+        args += ["--image-aug"] if self.image_aug else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
@@ -118,6 +124,8 @@ class Variant:
             args += ["--vla.camera_views", "[primary, wrist]"]
         if self.proprio:
             args += ["--vla.proprio_dim", str(PROPRIO_DIM)]
+        if self.image_aug:
+            args += ["--vla.image_aug", "true"]
         if SCHEDULES[self.lr_schedule]:
             args += ["--vla.lr_schedule", SCHEDULES[self.lr_schedule]]
         return args
@@ -133,4 +141,5 @@ class Variant:
         execute = match["execute"]
         return cls(head=match["head"] or "tokens", chunk=int(match["chunk"] or 1),
                    execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
-                   proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine")
+                   proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine",
+                   image_aug=bool(match["aug"]))

@@ -25,11 +25,17 @@ def test_names_and_flags() -> None:
     assert constant.quickstart_args()[-3:] == ["--wrist", "--lr-schedule", "constant"]
     assert constant.train_args()[-2:] == ["--vla.lr_schedule", "constant"] and "lr" not in " ".join(default.train_args())
     assert constant.head_label == "tokens K=1, constant lr"
+    aug = Variant(image_aug=True)
+    assert aug.name == aug.run_name == "metaworld-aug" and not aug.is_default and aug.inputs == ["primary"]
+    assert aug.quickstart_args()[-1] == "--image-aug" and aug.train_args()[-2:] == ["--vla.image_aug", "true"]
+    assert "image_aug" not in " ".join(default.train_args()) and aug.head_label == "tokens K=1, image aug"
+    assert Variant(wrist=True, image_aug=True, lr_schedule="constant").name == "metaworld-wrist-aug-constant-lr"
 
 
 @pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
                                      Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True),
-                                     Variant(lr_schedule="constant"), Variant("l1", 8, 4, True, True, "constant")])
+                                     Variant(lr_schedule="constant"), Variant("l1", 8, 4, True, True, "constant"),
+                                     Variant(image_aug=True), Variant("l1", 8, 4, True, False, "constant", True)])
 def test_names_read_back(variant: Variant) -> None:
     assert Variant.parse(variant.name) == variant
     assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
