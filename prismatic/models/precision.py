@@ -1,13 +1,13 @@
 """Inference precision per part of the model: the vision towers with the projector, and the LLM with its heads.
 
 ``fp32``, ``bf16`` and ``fp16`` cast weights; ``int8`` / ``int4`` quantize the linear layers with bitsandbytes while
-loading (:func:`prismatic.models.checkpoint.load_checkpoint`). ``w8a8`` is the CPU's int8 path: every linear layer
-of the part gets int8 weights (per output channel) and quantizes its input to int8 on each call (per tensor, from
-the input's range), so the matrix products run on the int8 dot-product units (AVX512-VNNI, AMX-INT8) through
-PyTorch's dynamically quantized ``Linear`` and oneDNN; everything else in that part (norms, attention, GELU) stays
-fp32. It needs no calibration data and works after loading, like a cast. The parts may differ, e.g. bf16 towers
-(three quarters of a CPU query's time) in front of an fp32 LLM: the model casts activations where the parts meet. On the CPU, bf16 is
-fast only with AVX512-BF16 or AMX units (:func:`cpu_bf16_report` says whether this one has them).
+loading (:func:`prismatic.models.checkpoint.load_checkpoint`). ``w8a8`` is the CPU's int8 path
+(:mod:`prismatic.models.w8a8`): every linear layer of the part gets int8 weights and quantizes its input to int8 on
+each call, so the matrix products run on the int8 dot-product units (AVX512-VNNI, AMX-INT8); norms and GELU stay
+fp32, the towers' attention runs in bf16 where the CPU has bf16 units. It needs no calibration data and works after
+loading, like a cast. The parts may differ, e.g. bf16 towers (three quarters of a CPU query's time) in front of an
+fp32 LLM: the model casts activations where the parts meet. On the CPU, bf16 is fast only with AVX512-BF16 or AMX
+units (:func:`cpu_bf16_report` says whether this one has them).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from pathlib import Path
 
 import torch
 import torch.nn as nn
+
+from prismatic.models.w8a8 import is_w8a8, quantize_w8a8  # noqa: F401 (part of this module's interface)
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 QUANTIZED = ("int8", "int4")
@@ -60,35 +62,6 @@ def set_precision(model: nn.Module, vision: str | None = None, llm: str | None =
             else:
                 module.to(DTYPES[name])
     return model
-
-
-def is_w8a8(module: nn.Module) -> bool:
-    """Whether ``module`` holds linear layers that :func:`quantize_w8a8` replaced."""
-    from torch.ao.nn.quantized.dynamic import Linear as DynamicLinear
-
-    return any(isinstance(m, DynamicLinear) for m in module.modules())
-
-
-def quantize_w8a8(module: nn.Module) -> nn.Module:
-    """Replace ``module``'s ``nn.Linear`` layers, in place, by int8 ones with dynamically quantized inputs (the rest
-    of the module becomes fp32). On the CPU only: these layers have no CUDA kernels. The quantized engine is set to
-    oneDNN where this torch has it (the fastest here, and the weights are packed for the engine in use)."""
-    import warnings
-
-    from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
-
-    if any(p.device.type != "cpu" for p in module.parameters()):
-        raise ValueError("w8a8 runs on the CPU only (PyTorch's dynamically quantized Linear has no CUDA kernels); "
-                         "use bf16 or bitsandbytes int8 / int4 on a GPU")
-    if isinstance(module, nn.Linear):
-        raise ValueError("quantize_w8a8 quantizes the linear layers inside a module, not a bare nn.Linear")
-    if "onednn" in torch.backends.quantized.supported_engines:
-        torch.backends.quantized.engine = "onednn"
-    module.float()
-    with warnings.catch_warnings():  # torch.ao.quantization announces its move to torchao; the kernels stay in torch
-        warnings.simplefilter("ignore")
-        quantize_dynamic(module, {nn.Linear: per_channel_dynamic_qconfig}, dtype=torch.qint8, inplace=True)
-    return module
 
 
 def part_precisions(model: nn.Module) -> dict[str, str]:

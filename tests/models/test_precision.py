@@ -80,12 +80,6 @@ def test_w8a8_is_one_way_and_named_errors() -> None:
         set_precision(model, vision="int4")
 
 
-def test_w8a8_refuses_weights_off_the_cpu() -> None:
-    device = "cuda" if torch.cuda.is_available() else "meta"
-    with pytest.raises(ValueError, match="CPU only"):
-        quantize_w8a8(nn.Sequential(nn.Linear(4, 4, device=device)))
-
-
 @pytest.mark.slow
 def test_compiled_w8a8_gives_the_eager_w8a8_ids(rng) -> None:
     torch._dynamo.reset()

@@ -21,13 +21,14 @@ from prismatic.bench.stages import Variant
 def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str], tasks: Sequence[str],
                                 episodes_per_task: int, seed: int, *, execute_steps: Optional[int] = None,
                                 max_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
-                                json_path: Optional[str | Path] = None, log: Callable[[str], Any] = print
+                                center_crop: bool = False, json_path: Optional[str | Path] = None, log: Callable[[str], Any] = print
                                 ) -> list[dict[str, Any]]:
     """One row per variant: ``variant``, ``mean_success_rate``, ``mean_success_stderr``, ``tasks`` (rate per task),
     ``returns`` (each episode's return, per task: where success ties, these still show whether two variants drove
     the arm alike), ``eval_seconds`` (the closed-loop episodes) and ``warmup_seconds`` (a compiled variant compiles
     here). With ``json_path`` the rows so far are written there after every variant, so a run stopped during a
-    long compiled variant keeps the finished ones."""
+    long compiled variant keeps the finished ones. ``center_crop`` for a checkpoint trained with image augmentation
+    (the quick start's ``--image-aug``)."""
     from prismatic.eval.metaworld.evaluate import evaluate
     from prismatic.eval.policies import InProcessPolicy
     from prismatic.models.checkpoint import load_checkpoint
@@ -38,7 +39,8 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
     for variant in parsed:
         model, processor = load_checkpoint(checkpoint)
         set_precision(model, vision=variant.vision, llm=variant.llm)
-        policy = InProcessPolicy(model, processor, unnorm_key=unnorm_key, compile=variant.compiled)
+        policy = InProcessPolicy(model, processor, unnorm_key=unnorm_key, center_crop=center_crop,
+                                 compile=variant.compiled)
         try:  # the policy's batching thread ends even when an evaluation fails
             warmup = policy.policy.warmup(timeout=None)
             start = time.perf_counter()
