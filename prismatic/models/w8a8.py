@@ -10,11 +10,12 @@ Two things make it more than ``torch.ao.quantization.quantize_dynamic``:
   dynamo cannot trace, so it compiled nothing around them. Here the product is the custom op
   ``prismatic::w8a8_linear``, which dynamo keeps as one opaque node, so the norms, GELUs, residual adds and attention
   between the products compile and fuse (``predict_action(compile=True)``). Eager calls skip the op's dispatch.
-- **The towers' attention runs in bf16** on CPUs with bf16 units (:func:`prismatic.models.precision.cpu_bf16_report`):
-  the ``qkv`` product hands bf16 to timm's unfused attention (``q @ k^T``, softmax, ``@ v``, the bf16 matrix units)
-  instead of fp32 to the fused kernel. On the 2-core AMD EPYC of docs/benchmarks.md one DINOv2-L attention took
-  2.1 ms this way against 7.8 ms fused in fp32 (and 8.3 ms fused in bf16). ``attention="fp32"`` keeps timm's fused
-  fp32 attention.
+- **Attention runs in bf16** on CPUs with bf16 units (:func:`prismatic.models.precision.cpu_bf16_report`): in the
+  towers, the ``qkv`` product hands bf16 to timm's unfused attention (``q @ k^T``, softmax, ``@ v``, on the bf16
+  matrix units) instead of fp32 to the fused kernel; in the LLM, the attention function ``w8a8_bf16`` (registered with
+  transformers' ``AttentionInterface``: its eager attention on bf16 inputs, the mask as the model built it) replaces
+  ``sdpa`` / ``eager``. On the 2-core AMD EPYC of docs/benchmarks.md one DINOv2-L attention took 2.1 ms this way
+  against 7.8 ms fused in fp32 (and 8.3 ms fused in bf16). ``attention="fp32"`` keeps the fused fp32 attention.
 """
 
 from __future__ import annotations
@@ -86,6 +87,38 @@ def _bf16_attention(module: nn.Module) -> int:
     return n
 
 
+BF16_ATTENTION = "w8a8_bf16"
+
+
+def _bf16_attention_forward(module: nn.Module, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
+                            attention_mask: torch.Tensor | None, scaling: float | None = None, dropout: float = 0.0,
+                            **kwargs) -> tuple[torch.Tensor, None]:
+    """transformers' eager attention on bf16 queries, keys and values; the output in the queries' dtype."""
+    from transformers.models.llama.modeling_llama import eager_attention_forward
+
+    if attention_mask is not None and attention_mask.is_floating_point():  # additive; fp32's minimum is -inf in
+        bf16_min = torch.finfo(torch.bfloat16).min  # bf16, and a fully masked (padding) row would turn into NaN
+        attention_mask = attention_mask.clamp(min=bf16_min).to(torch.bfloat16)
+    out, _ = eager_attention_forward(module, query.bfloat16(), key.bfloat16(), value.bfloat16(), attention_mask,
+                                     scaling=scaling if scaling is not None else query.shape[-1] ** -0.5,
+                                     dropout=dropout, **kwargs)
+    return out.to(query.dtype), None
+
+
+def bf16_llm_attention(module: nn.Module) -> bool:
+    """Switch a transformers model in sdpa / eager attention to :data:`BF16_ATTENTION`; returns whether it did."""
+    config = getattr(module, "config", None)
+    if getattr(config, "_attn_implementation", None) not in ("sdpa", "eager"):
+        return False  # not a transformers model, or flash / flex attention: left as it is
+    from transformers import AttentionInterface
+    from transformers.masking_utils import AttentionMaskInterface, eager_mask
+
+    AttentionInterface.register(BF16_ATTENTION, _bf16_attention_forward)
+    AttentionMaskInterface.register(BF16_ATTENTION, eager_mask)
+    module.set_attn_implementation(BF16_ATTENTION)
+    return True
+
+
 def _wrap(module: nn.Module, dynamic_linear: type) -> None:
     for name, child in module.named_children():
         if isinstance(child, dynamic_linear):
@@ -97,8 +130,8 @@ def _wrap(module: nn.Module, dynamic_linear: type) -> None:
 def quantize_w8a8(module: nn.Module, attention: str | None = None) -> nn.Module:
     """Replace ``module``'s ``nn.Linear`` layers, in place, by :class:`W8A8Linear` (the rest becomes fp32).
 
-    ``attention``: ``bf16`` or ``fp32`` for timm's attention blocks inside ``module``; by default bf16 where the
-    CPU has bf16 units. CPU only (these layers have no CUDA kernels). The quantized engine is set to oneDNN where
+    ``attention``: ``bf16`` or ``fp32`` for the attention of timm blocks and transformers models inside ``module``;
+    by default bf16 where the CPU has bf16 units. CPU only (these layers have no CUDA kernels). The quantized engine is set to oneDNN where
     this torch has it (the fastest here, and the weights are packed for the engine in use).
     """
     from torch.ao.nn.quantized.dynamic import Linear as DynamicLinear
@@ -122,6 +155,7 @@ def quantize_w8a8(module: nn.Module, attention: str | None = None) -> nn.Module:
     _wrap(module, DynamicLinear)
     if (attention or ("bf16" if cpu_bf16_report()[0] else "fp32")) == "bf16":
         _bf16_attention(module)
+        bf16_llm_attention(module)
     return module
 
 

@@ -1,4 +1,4 @@
-"""Action heads: the parallel heads' attention mask holds on stock transformers (eager and sdpa), chunks have the
+"""Action heads: the parallel heads' attention mask holds on stock transformers (eager, sdpa, w8a8's bf16), chunks have the
 documented shapes, released-layout round trips keep every head, and the release's tokens head is unchanged."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import torch
 
 from prismatic.conf.models import ModelConfig
 from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
+from prismatic.models.w8a8 import BF16_ATTENTION, bf16_llm_attention
 from prismatic.vla.prompting import vla_prompt
 from tiny_models import TINY_MODEL, random_image, tiny_norm_stats
 
@@ -20,9 +21,12 @@ def tiny(head: str, attn: str = "sdpa", chunk: int = CHUNK, seed: int = 0):
     tokenizer = build_tokenizer(model_cfg)
     config = vla_config(model_cfg, tiny_norm_stats(DIM), tokenizer, action_head=head, action_chunk=chunk,
                         action_dim=DIM)
-    config.text_config._attn_implementation = attn
+    config.text_config._attn_implementation = "sdpa" if attn == BF16_ATTENTION else attn
     torch.manual_seed(seed)
-    return build_vla(config).eval(), build_processor(config, tokenizer)
+    model = build_vla(config).eval()
+    if attn == BF16_ATTENTION:  # w8a8's attention function, registered with transformers
+        assert bf16_llm_attention(model.language_model)
+    return model, build_processor(config, tokenizer)
 
 
 def parallel_inputs(model, processor, rng, n: int = 1):
@@ -64,7 +68,7 @@ def hidden_at_outputs(model, ids, mask, pixels, perturb_at: int | None) -> torch
     return captured["h"]
 
 
-@pytest.mark.parametrize("attn", ["eager", "sdpa"])
+@pytest.mark.parametrize("attn", ["eager", "sdpa", BF16_ATTENTION])
 def test_placeholders_attend_to_each_other_and_the_prompt_stays_causal(attn, rng) -> None:
     """The mask of the module docstring, through stock transformers: a later placeholder's input reaches an earlier
     placeholder's output; a prompt position's input reaches what follows it and nothing before it."""

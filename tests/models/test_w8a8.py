@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 import torch.nn as nn
 
 from prismatic.models.precision import W8A8, quantize_w8a8, set_precision
-from tiny_models import make_tiny_vla
+from prismatic.vla.prompting import vla_prompt
+from tiny_models import make_tiny_vla, random_image
 
 
 def test_w8a8_refuses_weights_off_the_cpu() -> None:
@@ -65,3 +67,21 @@ def test_torch_compile_traces_through_w8a8_layers() -> None:
         explained = torch._dynamo.explain(model.vision_backbone)(pixels)
     assert explained.graph_count == 1 and explained.graph_break_count == 0
     assert explained.op_count > 0
+
+
+def test_the_llm_attends_in_bf16_through_a_registered_attention_function(rng) -> None:
+    from prismatic.models.w8a8 import BF16_ATTENTION
+
+    model, processor = make_tiny_vla()
+    prompts = ["pick up the cup", "open the top drawer of the cabinet slowly", "push the button"]
+    batch = processor([vla_prompt(p) for p in prompts], [random_image(rng, 64) for _ in prompts])
+    want = model.predict_action(**batch)
+    fp32_attention = copy.deepcopy(model)
+    quantize_w8a8(fp32_attention.language_model, attention="fp32")
+    assert fp32_attention.language_model.config._attn_implementation == "sdpa"
+    quantize_w8a8(model.language_model, attention="bf16")
+    assert model.language_model.config._attn_implementation == BF16_ATTENTION
+    got = model.predict_action(**batch)
+    assert got.shape == want.shape and np.mean(np.isclose(got, want)) >= 0.8
+    assert np.mean(np.isclose(got, fp32_attention.predict_action(**batch))) >= 0.8
+
