@@ -113,7 +113,8 @@ def main(argv: Optional[list[str]] = None) -> list[Result]:
         rows = run_stages(args.model, variants, args.batch_sizes, args.iters, args.warmup, args.prompt_len, device,
                           args.seed)
         print()
-        print_stages_table(rows, baseline=variants[1] if len(variants) > 1 else variants[0])
+        # issue 14's yardstick is bf16 eager (the release's speed at that precision) wherever it was measured
+        print_stages_table(rows, baseline="bf16" if "bf16" in variants else variants[0])
         if args.json:
             Path(args.json).write_text(json.dumps([r.row() for r in rows], indent=2) + "\n")
         return rows

@@ -89,3 +89,11 @@ def test_convert_lerobot_both_ways_and_errors(tmp_path: Path) -> None:
     assert "register_lerobot_dataset(" in out.stdout and "'observation.images.top'" in out.stdout
     bad = run("scripts/convert_lerobot.py", "snippet", "--lerobot", str(tmp_path), "--name", "x", check=False)
     assert bad.returncode == 2 and "meta/info.json is missing" in bad.stderr
+
+
+def test_the_stage_benchmark_compares_with_bf16_eager_wherever_it_is_listed(tmp_path: Path) -> None:
+    out = run("scripts/bench_inference.py", "--stages", "--variants", "w8a8,bf16", "--batch-sizes", "1", "--iters",
+              "1", "--warmup", "0", "--threads", "1", "--json", str(tmp_path / "rows.json"))
+    assert "| vs bf16 |" in out.stdout, out.stdout + out.stderr
+    rows = json.loads((tmp_path / "rows.json").read_text())
+    assert [r["variant"] for r in rows] == ["w8a8", "bf16"] and all(r["predict_s"] > 0 for r in rows)
