@@ -216,9 +216,11 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         if args.policy_url:
             policy, how = RemotePolicy(args.policy_url, unnorm_key=UNNORM_KEY), f"policy server {args.policy_url}"
+            center_crop = policy.client.metadata().get("center_crop")  # the server's own setting
         else:
             model, processor = load_checkpoint(run_dir / "hf")
             policy = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY, center_crop=variant.image_aug)
+            center_crop = variant.image_aug
             how = "in-process predict_action"
         print(f"[3/4] evaluating the VLA {variant.name} ({how}) on {args.eval_episodes} held-out goals per task")
         default = variant.is_default  # the default run keeps the paths of the first release
@@ -257,6 +259,7 @@ def main(argv: list[str] | None = None) -> dict:
         "execute_steps": variant.execute_steps,
         "inputs": variant.inputs,
         "image_aug": variant.image_aug,
+        "center_crop": center_crop,  # how the frames were cropped at evaluation (None: a server that does not say)
         "checkpoint": str(run_dir / "hf"),
         "settings": {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "eval_episodes": args.eval_episodes,
                      "train_steps": args.train_steps, "eval_max_steps": args.eval_max_steps, "quick": args.quick},

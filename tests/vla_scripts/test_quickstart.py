@@ -22,7 +22,7 @@ def test_quickstart_quick_through_the_server(tmp_path) -> None:
     assert set(results["tasks"]) == {"reach-v3", "drawer-open-v3"}
     assert all(r["episodes"] == 2 and 0.0 <= r["success_rate"] <= 1.0 for r in results["tasks"].values())
     assert 0.0 <= results["mean_success_rate"] <= 1.0 and results["train_minutes"] > 0
-    assert results["policy"].startswith("policy server")
+    assert results["policy"].startswith("policy server") and results["center_crop"] is False
     assert results["baselines"]["random"]["mean_success_rate"] <= results["baselines"]["expert"]["mean_success_rate"]
     assert (out / "training_curves.png").stat().st_size > 0 and list((out / "videos").glob("*.gif"))
     assert (out / "runs/metaworld/hf/config.json").is_file()
@@ -67,3 +67,17 @@ def test_quickstart_quick_with_the_wrist_camera_and_the_state(tmp_path) -> None:
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "--resume true" in again.stdout and "reusing the demonstrations" in again.stdout
     assert "reusing the scripted expert's" in again.stdout  # the baselines on the same goals
+
+
+@pytest.mark.slow
+def test_quickstart_quick_with_image_augmentation_through_the_server(tmp_path) -> None:
+    """--image-aug: trained with SPEC §5's augmentation, served with the centre crop, in its own run folder."""
+    out = tmp_path / "qs"
+    cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--serve",
+           "--tasks", "drawer-open-v3", "--image-aug"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    results = json.loads((out / "results_metaworld-aug.json").read_text())
+    assert results["image_aug"] is True and results["policy"].startswith("policy server")
+    assert json.loads((out / "runs/metaworld-aug/run_config.json").read_text())["vla"]["image_aug"] is True
+    assert results["center_crop"] is True  # as the server's /metadata reported it
