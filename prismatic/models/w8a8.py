@@ -72,19 +72,16 @@ class W8A8Linear(nn.Module):
         return f"in_features={self.in_features}, out_features={self.out_features}, out_dtype={self.out_dtype}"
 
 
-def _bf16_attention(module: nn.Module) -> int:
-    """Switch timm attention blocks whose products are int8 to unfused bf16 attention; returns how many."""
+def _bf16_attention(module: nn.Module) -> None:
+    """Switch timm attention blocks whose products are int8 to unfused bf16 attention."""
     from timm.layers import Attention
 
-    n = 0
     for attn in module.modules():
         plain = all(isinstance(getattr(attn, name, None), nn.Identity) for name in ("q_norm", "k_norm", "norm"))
         if (isinstance(attn, Attention) and isinstance(attn.qkv, W8A8Linear) and plain
                 and getattr(attn, "gate", None) is None):
             attn.qkv.out_dtype = torch.bfloat16
             attn.fused_attn = False
-            n += 1
-    return n
 
 
 BF16_ATTENTION = "w8a8_bf16"

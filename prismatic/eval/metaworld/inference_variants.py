@@ -21,8 +21,8 @@ from prismatic.bench.stages import Variant
 def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str], tasks: Sequence[str],
                                 episodes_per_task: int, seed: int, *, execute_steps: Optional[int] = None,
                                 max_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
-                                center_crop: bool = False, json_path: Optional[str | Path] = None, log: Callable[[str], Any] = print
-                                ) -> list[dict[str, Any]]:
+                                center_crop: bool = False, json_path: Optional[str | Path] = None,
+                                log: Callable[[str], Any] = print) -> list[dict[str, Any]]:
     """One row per variant: ``variant``, ``mean_success_rate``, ``mean_success_stderr``, ``tasks`` (rate per task),
     ``returns`` (each episode's return, per task: where success ties, these still show whether two variants drove
     the arm alike), ``eval_seconds`` (the closed-loop episodes) and ``warmup_seconds`` (a compiled variant compiles
