@@ -9,6 +9,9 @@
     # longer training on the three validation seeds, in its own folder (the steps are part of OUT's settings)
     python scripts/run_metaworld_experiments.py --phase validation --variant metaworld --seeds 100,101,102 ...
         ... --train-steps 3000 --jobs 3 --out mw_steps3000
+    # twice the demonstrations per task, likewise in its own folder
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld --seeds 100,101,102 ...
+        ... --episodes-per-task 200 --jobs 3 --out mw_demos200
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
@@ -48,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-steps", type=int, default=None,
                         help="training steps of every quick start (default: the recipe's 2,500); recorded in OUT, "
                              "so runs with other steps need another --out")
+    parser.add_argument("--episodes-per-task", type=int, default=None,
+                        help="expert demonstrations per task of every quick start (default: the quick start's 100); "
+                             "recorded in OUT like --train-steps")
     parser.add_argument("--jobs", type=int, default=1,
                         help="seeds run at once, each quick start with cores/jobs torch threads (default 1)")
     parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
@@ -63,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [100] if args.phase == "validation" else [0, 1, 2]
     quickstart_args = (["--quick"] if args.quick else []) + (["--tasks", args.tasks] if args.tasks else [])
     quickstart_args += ["--train-steps", str(args.train_steps)] if args.train_steps else []
+    quickstart_args += ["--episodes-per-task", str(args.episodes_per_task)] if args.episodes_per_task else []
     try:
         records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
                                   str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,

@@ -94,7 +94,13 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
     from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION
 
     dataset_dir = data_dir / DATASET_NAME
-    if (dataset_dir / DATASET_VERSION / "dataset_info.json").is_file():
+    info = dataset_dir / DATASET_VERSION / "dataset_info.json"
+    if info.is_file():
+        held = sum(int(n) for split in json.loads(info.read_text())["splits"] for n in split["shardLengths"])
+        if held != episodes_per_task * len(tasks):
+            raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds {held} demonstrations, not the "
+                             f"{episodes_per_task} per task x {len(tasks)} tasks asked for: training on them would "
+                             f"mislabel the run. Use another --out, or delete {data_dir} to collect them again.")
         print(f"[1/4] reusing the demonstrations in {dataset_dir / DATASET_VERSION}")
         return None
     old = sorted(info.parent.name for info in dataset_dir.glob("*/dataset_info.json"))

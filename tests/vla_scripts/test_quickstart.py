@@ -81,3 +81,21 @@ def test_quickstart_quick_with_image_augmentation_through_the_server(tmp_path) -
     assert results["image_aug"] is True and results["policy"].startswith("policy server")
     assert json.loads((out / "runs/metaworld-aug/run_config.json").read_text())["vla"]["image_aug"] is True
     assert results["center_crop"] is True  # as the server's /metadata reported it
+
+
+def test_reused_demonstrations_must_match_the_count_asked_for(tmp_path) -> None:
+    """A folder collected with 100 demonstrations per task is not silently reused for a run that asks for 200."""
+    import importlib.util
+
+    from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION
+
+    spec = importlib.util.spec_from_file_location("quickstart", ROOT / "vla_scripts/quickstart.py")
+    quickstart = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(quickstart)
+    info = tmp_path / "data" / DATASET_NAME / DATASET_VERSION / "dataset_info.json"
+    info.parent.mkdir(parents=True)
+    info.write_text(json.dumps({"splits": [{"name": "train", "shardLengths": ["150", "150"]}]}))
+    tasks = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
+    assert quickstart.collect_demonstrations(tmp_path / "data", tasks, 100, seed=0) is None  # reused as it is
+    with pytest.raises(SystemExit, match="holds 300 demonstrations, not the 200 per task x 3 tasks"):
+        quickstart.collect_demonstrations(tmp_path / "data", tasks, 200, seed=0)
