@@ -12,6 +12,7 @@ units (:func:`cpu_bf16_report` says whether this one has them).
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import torch
@@ -86,6 +87,7 @@ def input_dtype(module: nn.Module) -> torch.dtype:
     return next((p.dtype for p in module.parameters() if p.is_floating_point()), torch.float32)
 
 
+@functools.cache  # the CPU does not change under a running process; loading a model asks once per part
 def _cpuinfo(key: str) -> str:
     """The value of ``key`` in the first processor's ``/proc/cpuinfo`` entry ("" where there is none)."""
     try:
