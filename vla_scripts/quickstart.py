@@ -103,7 +103,7 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
                              f"mislabel the run. Use another --out, or delete {data_dir} to collect them again.")
         print(f"[1/4] reusing the demonstrations in {dataset_dir / DATASET_VERSION}")
         return None
-    old = sorted(info.parent.name for info in dataset_dir.glob("*/dataset_info.json"))
+    old = sorted(path.parent.name for path in dataset_dir.glob("*/dataset_info.json"))
     if old:
         print(f"[1/4] {dataset_dir} holds version {', '.join(old)} of the demonstrations, written before version "
               f"{DATASET_VERSION} added the wrist camera: collecting {DATASET_VERSION} beside it (the old version is "
