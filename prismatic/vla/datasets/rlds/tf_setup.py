@@ -11,6 +11,8 @@ import logging
 import os
 from typing import Any, Callable
 
+from prismatic.util.malloc import cap_malloc_arenas
+
 # Quiet start-up, before TensorFlow is imported (both are read when its libraries load); set either to override.
 # TF_CPP_MIN_LOG_LEVEL=1 drops TensorFlow's C++ INFO lines; warnings and errors stay. Since TensorFlow logs through
 # absl, its oneDNN notice ("I0000 ... port.cc] oneDNN custom operations are on ...", after "WARNING: All log
@@ -20,6 +22,9 @@ from typing import Any, Callable
 # Processes started after this import inherit both.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "1")
 os.environ.setdefault("TF_ENABLE_ONEDNN_OPTS", "0")
+# Two malloc arenas instead of glibc's one per busy thread, before TensorFlow starts its thread pools: the pipeline's
+# resident memory then grows far slower (prismatic/util/malloc.py; MALLOC_ARENA_MAX in the environment overrides).
+cap_malloc_arenas()
 
 import tensorflow as tf  # noqa: E402
 
