@@ -1,7 +1,7 @@
 """The main job on its embedded tiny default: a tiny VLA learns Meta-World tasks from pixels and language.
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
-        [--head tokens|l1 --action-chunk K --execute-steps E] [--wrist] [--proprio] [--image-aug]
+        [--head tokens|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
    RLDS dataset with tensorflow-datasets (``OUT/data/metaworld_mt``: primary and wrist frames, state, actions);
@@ -10,13 +10,15 @@
 3. evaluates it closed-loop on held-out goals through ``predict_action`` (or, with ``--serve``, through the policy
    server and ``PolicyClient`` as a robot would), beside the scripted expert and a random policy;
 4. prints the success table and writes ``OUT/results_<variant>.json`` (and a copy as ``OUT/results.json``),
-   ``OUT/training_curves.png`` and rollout GIFs.
+   training curves (``OUT/training_curves_<run>.png``) and rollout GIFs (``OUT/videos/<variant>/``).
 
-The variant (:mod:`prismatic.eval.metaworld.variants`) names the run and its outputs: the default (tokens head,
-K=1, third-person camera) is ``metaworld``; ``--head l1 --action-chunk 8 --execute-steps 4 --wrist --proprio``
-trains ``runs/metaworld-l1-k8-wrist-proprio`` (with ``--vla.camera_views '[primary, wrist]' --vla.proprio_dim 4``)
-and writes ``results_metaworld-l1-k8-x4-wrist-proprio.json``, so variants on one ``--out`` share the
-demonstrations and the held-out goals without overwriting each other's results.
+The variant (:mod:`prismatic.eval.metaworld.variants`) names the run and its outputs. The default, chosen on
+validation seeds (docs/results.md), is the l1 head on 8-step chunks, 4 executed per query, with the wrist camera:
+it trains ``runs/metaworld-l1-k8-wrist`` (``--vla.action_head l1 --vla.action_chunk 8 --vla.camera_views
+'[primary, wrist]'``) and writes ``results_metaworld-l1-k8-x4-wrist.json``. The first release's configuration
+(tokens head, K=1, third-person camera: ``--head tokens --action-chunk 1 --no-wrist``) is ``metaworld`` and keeps
+that release's output paths (``runs/metaworld``, ``training_curves.png``, ``videos/``). Variants on one ``--out``
+share the demonstrations and the held-out goals without overwriting each other's results.
 
 Each stage reuses what a previous run of the same ``--out`` finished (the dataset, the trained run, the baselines
 on the same goals), and resumes a half-finished training run from its last checkpoint, so an interrupted quick start
@@ -35,7 +37,7 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
-from prismatic.eval.metaworld.variants import Variant
+from prismatic.eval.metaworld.variants import QUICKSTART_DEFAULT, Variant
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
@@ -60,20 +62,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true",
                         help="plumbing check: 4 demos, 3 training steps, 2 episodes of at most 20 steps per task")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--head", default="tokens", choices=["tokens", "tokens-parallel", "l1"],
-                        help="action head (prismatic.models.action_heads)")
-    parser.add_argument("--action-chunk", type=int, default=1, help="actions per query (K)")
+    default = QUICKSTART_DEFAULT
+    parser.add_argument("--head", default=default.head, choices=["tokens", "tokens-parallel", "l1"],
+                        help=f"action head (prismatic.models.action_heads; default {default.head})")
+    parser.add_argument("--action-chunk", type=int, default=default.chunk,
+                        help=f"actions per query (K; default {default.chunk})")
     parser.add_argument("--execute-steps", type=int, default=None,
-                        help="actions of each chunk executed open-loop before re-querying (default: all K)")
-    parser.add_argument("--wrist", action="store_true",
+                        help=f"actions of each chunk executed open-loop before re-querying (default: "
+                             f"{default.execute_steps} for K={default.chunk}, else all K)")
+    parser.add_argument("--wrist", action=argparse.BooleanOptionalAction, default=default.wrist,
                         help="the model also sees the wrist camera (--vla.camera_views '[primary, wrist]')")
-    parser.add_argument("--proprio", action="store_true",
+    parser.add_argument("--proprio", action=argparse.BooleanOptionalAction, default=default.proprio,
                         help="the model also reads the 4-D robot state (--vla.proprio_dim 4)")
     parser.add_argument("--image-aug", action="store_true",
                         help="train with SPEC §5's image augmentation and evaluate on the centre crop")
     parser.add_argument("--lr-schedule", default="cosine", choices=["cosine", "constant"],
                         help="cosine: the recipe's warm-up and cosine decay; constant: the paper's constant rate")
     args = parser.parse_args(argv)
+    if args.execute_steps is None and args.action_chunk == default.chunk:
+        args.execute_steps = default.execute_steps
     try:
         args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
                                args.lr_schedule, args.image_aug)
@@ -229,17 +236,17 @@ def main(argv: list[str] | None = None) -> dict:
             center_crop = variant.image_aug
             how = "in-process predict_action"
         print(f"[3/4] evaluating the VLA {variant.name} ({how}) on {args.eval_episodes} held-out goals per task")
-        default = variant.is_default  # the default run keeps the paths of the first release
+        first = variant.is_first_release  # that configuration keeps the paths of the first release
         vla = evaluate(policy, tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed,
-                       video_dir=out / "videos" if default else out / "videos" / variant.name,
-                       results_path=out / ("eval_vla.json" if default else f"eval_{variant.name}.json"),
+                       video_dir=out / "videos" if first else out / "videos" / variant.name,
+                       results_path=out / ("eval_vla.json" if first else f"eval_{variant.name}.json"),
                        execute_steps=variant.execute_steps)
     finally:
         if server is not None:
             server.terminate()
             server.wait(timeout=30)
     base = baselines(out, tasks, args.eval_episodes, args.eval_max_steps, args.seed)
-    curves = out / ("training_curves.png" if variant.is_default else f"training_curves_{run_dir.name}.png")
+    curves = out / ("training_curves.png" if variant.is_first_release else f"training_curves_{run_dir.name}.png")
     plot_training_curves(run_dir / "metrics.jsonl", curves)
 
     results = {

@@ -19,13 +19,19 @@ def test_quickstart_quick_through_the_server(tmp_path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
+    assert results == json.loads((out / "results_metaworld-l1-k8-x4-wrist.json").read_text())
     assert set(results["tasks"]) == {"reach-v3", "drawer-open-v3"}
     assert all(r["episodes"] == 2 and 0.0 <= r["success_rate"] <= 1.0 for r in results["tasks"].values())
     assert 0.0 <= results["mean_success_rate"] <= 1.0 and results["train_minutes"] > 0
     assert results["policy"].startswith("policy server") and results["center_crop"] is False
     assert results["baselines"]["random"]["mean_success_rate"] <= results["baselines"]["expert"]["mean_success_rate"]
-    assert (out / "training_curves.png").stat().st_size > 0 and list((out / "videos").glob("*.gif"))
-    assert (out / "runs/metaworld/hf/config.json").is_file()
+    # the default variant: the l1 head on 8-step chunks, 4 executed per query, with the wrist camera
+    assert (results["head"], results["action_chunk"], results["execute_steps"]) == ("l1", 8, 4)
+    assert results["inputs"] == ["primary", "wrist"]
+    config = json.loads((out / "runs/metaworld-l1-k8-wrist/hf/config.json").read_text())
+    assert (config["action_head"], config["action_chunk"], config["num_images_in_input"]) == ("l1", 8, 2)
+    assert (out / "training_curves_metaworld-l1-k8-wrist.png").stat().st_size > 0
+    assert list((out / "videos/metaworld-l1-k8-x4-wrist").glob("*.gif"))
     assert "| **mean** |" in proc.stdout
 
 
@@ -34,7 +40,7 @@ def test_quickstart_quick_with_a_chunked_l1_head(tmp_path) -> None:
     """The same plumbing with the l1 head on 4-step chunks, 2 executed open-loop per query, in-process."""
     out = tmp_path / "qs"
     cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--tasks",
-           "drawer-open-v3", "--head", "l1", "--action-chunk", "4", "--execute-steps", "2"]
+           "drawer-open-v3", "--head", "l1", "--action-chunk", "4", "--execute-steps", "2", "--no-wrist"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
@@ -46,11 +52,11 @@ def test_quickstart_quick_with_a_chunked_l1_head(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_quickstart_quick_with_the_wrist_camera_and_the_state(tmp_path) -> None:
-    """--wrist --proprio: the model is trained on two views and the 4-D state, evaluated with both, and the variant
-    writes its own results file beside results.json, with its inputs, seed and minutes."""
+    """The token head with --wrist --proprio: the model is trained on two views and the 4-D state, evaluated with
+    both, and the variant writes its own results file beside results.json, with its inputs, seed and minutes."""
     out = tmp_path / "qs"
     cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--tasks",
-           "drawer-open-v3", "--wrist", "--proprio", "--seed", "100"]
+           "drawer-open-v3", "--head", "tokens", "--action-chunk", "1", "--wrist", "--proprio", "--seed", "100"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results_metaworld-wrist-proprio.json").read_text())
@@ -71,10 +77,11 @@ def test_quickstart_quick_with_the_wrist_camera_and_the_state(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_quickstart_quick_with_image_augmentation_through_the_server(tmp_path) -> None:
-    """--image-aug: trained with SPEC §5's augmentation, served with the centre crop, in its own run folder."""
+    """The first release's configuration (tokens, K=1, third-person) with --image-aug: trained with SPEC §5's
+    augmentation, served with the centre crop, in its own run folder."""
     out = tmp_path / "qs"
     cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--serve",
-           "--tasks", "drawer-open-v3", "--image-aug"]
+           "--tasks", "drawer-open-v3", "--head", "tokens", "--action-chunk", "1", "--no-wrist", "--image-aug"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results_metaworld-aug.json").read_text())

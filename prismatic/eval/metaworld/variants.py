@@ -85,7 +85,7 @@ class Variant:
         return PREFIX + self._head_part + execute + self._inputs_part
 
     @property
-    def is_default(self) -> bool:
+    def is_first_release(self) -> bool:
         """The first release's configuration, which keeps that release's output paths."""
         return self.name == PREFIX
 
@@ -109,11 +109,11 @@ class Variant:
         return " ".join(f"+{i}" for i in extra) if extra else "third-person"
 
     def quickstart_args(self) -> list[str]:
-        """The ``vla_scripts/quickstart.py`` flags that select this variant."""
-        args = ["--head", self.head, "--action-chunk", str(self.chunk)]
-        if self.execute_steps is not None:
-            args += ["--execute-steps", str(self.execute_steps)]
-        args += (["--wrist"] if self.wrist else []) + (["--proprio"] if self.proprio else [])
+        """The ``vla_scripts/quickstart.py`` flags that select this variant, every field spelled out (so that a
+        change of the quick start's defaults never changes what a name runs)."""
+        args = ["--head", self.head, "--action-chunk", str(self.chunk),
+                "--execute-steps", str(self.execute_steps or self.chunk)]
+        args += ["--wrist" if self.wrist else "--no-wrist", "--proprio" if self.proprio else "--no-proprio"]
         args += ["--image-aug"] if self.image_aug else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
@@ -143,3 +143,9 @@ class Variant:
                    execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
                    proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine",
                    image_aug=bool(match["aug"]))
+
+
+#: The quick start's default, chosen on validation seeds 100-102 by the rule docs/results.md wrote down before the
+#: runs: the l1 head on 8-step chunks, 4 executed per query, with the wrist camera (90 / 97 / 92 %; the first
+#: release's token head, third-person only, is ``Variant()``).
+QUICKSTART_DEFAULT = Variant("l1", 8, 4, wrist=True)

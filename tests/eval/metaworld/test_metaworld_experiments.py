@@ -28,8 +28,9 @@ FAKE_QUICKSTART = textwrap.dedent('''
     p = argparse.ArgumentParser()
     for flag in ("--out", "--seed", "--head", "--action-chunk", "--execute-steps", "--tasks"):
         p.add_argument(flag)
-    for flag in ("--wrist", "--proprio", "--quick"):
-        p.add_argument(flag, action="store_true")
+    for flag in ("--wrist", "--proprio"):
+        p.add_argument(flag, action=argparse.BooleanOptionalAction, default=False)
+    p.add_argument("--quick", action="store_true")
     a = p.parse_args()
     out = pathlib.Path(a.out)
     with open(out.parent / "calls.txt", "a") as f:

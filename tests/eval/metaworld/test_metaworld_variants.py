@@ -10,23 +10,26 @@ from prismatic.eval.metaworld.variants import Variant
 
 def test_names_and_flags() -> None:
     default = Variant()
-    assert default.name == default.run_name == "metaworld" and default.is_default
+    assert default.name == default.run_name == "metaworld" and default.is_first_release
     assert default.inputs == ["primary"] and default.inputs_label == "third-person"
     full = Variant("l1", 8, 4, wrist=True, proprio=True)
     assert full.run_name == "metaworld-l1-k8-wrist-proprio" and full.name == "metaworld-l1-k8-x4-wrist-proprio"
     assert full.inputs == ["primary", "wrist", "proprio"] and full.head_label == "l1 K=8, execute 4"
     assert full.quickstart_args() == ["--head", "l1", "--action-chunk", "8", "--execute-steps", "4", "--wrist",
                                       "--proprio"]
+    # every field spelled out: the first release's configuration stays itself whatever the quick start's defaults
+    assert default.quickstart_args() == ["--head", "tokens", "--action-chunk", "1", "--execute-steps", "1",
+                                         "--no-wrist", "--no-proprio"]
     assert full.train_args() == ["--vla.action_head", "l1", "--vla.action_chunk", "8", "--vla.camera_views",
                                  "[primary, wrist]", "--vla.proprio_dim", "4"]
     assert Variant(wrist=True).name == "metaworld-wrist" and Variant("l1", 8, 8) == Variant("l1", 8)
     constant = Variant(wrist=True, lr_schedule="constant")
-    assert constant.name == constant.run_name == "metaworld-wrist-constant-lr" and not constant.is_default
-    assert constant.quickstart_args()[-3:] == ["--wrist", "--lr-schedule", "constant"]
+    assert constant.name == constant.run_name == "metaworld-wrist-constant-lr" and not constant.is_first_release
+    assert constant.quickstart_args()[-4:] == ["--wrist", "--no-proprio", "--lr-schedule", "constant"]
     assert constant.train_args()[-2:] == ["--vla.lr_schedule", "constant"] and "lr" not in " ".join(default.train_args())
     assert constant.head_label == "tokens K=1, constant lr"
     aug = Variant(image_aug=True)
-    assert aug.name == aug.run_name == "metaworld-aug" and not aug.is_default and aug.inputs == ["primary"]
+    assert aug.name == aug.run_name == "metaworld-aug" and not aug.is_first_release and aug.inputs == ["primary"]
     assert aug.quickstart_args()[-1] == "--image-aug" and aug.train_args()[-2:] == ["--vla.image_aug", "true"]
     assert "image_aug" not in " ".join(default.train_args()) and aug.head_label == "tokens K=1, image aug"
     assert Variant(wrist=True, image_aug=True, lr_schedule="constant").name == "metaworld-wrist-aug-constant-lr"
