@@ -6,7 +6,7 @@ threads in a training process, so decoded frames and shuffle-buffer entries free
 space in many arenas: resident memory climbs for hours, the "memory leak" that users of the release's RLDS loader
 hit (openvla/openvla#39, #167, #219). Two arenas keep the free space where the next allocation finds it; on the
 quick start's data the pipeline alone grew 0.25 instead of 1.2 MB a batch and held 3.2 instead of 4.3 GB after 800
-batches, at the same speed, and a training process held about 1.5 GB less at the same step, though it still grew
+batches, at the same speed, and a training process held 1-1.5 GB less at the same step, though it still grew
 (docs/benchmarks.md, "Host memory of the data pipeline").
 
 :func:`cap_malloc_arenas` is called by :mod:`prismatic.vla.datasets.rlds.tf_setup` before TensorFlow is imported,
