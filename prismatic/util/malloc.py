@@ -1,4 +1,4 @@
-"""Cap glibc's malloc arenas: most of the RLDS data pipeline's growing host memory.
+"""Cap glibc's malloc arenas, over which the RLDS data pipeline's threads spread its host memory.
 
 glibc gives a thread that allocates while the existing arenas are busy an arena of its own (64 MiB heaps, up to
 8 per core by default), and memory freed in one arena is not handed to another. tf.data runs about a hundred
