@@ -99,11 +99,13 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
     the newest version in ``metaworld_mt/``, and the new one holds the same episodes plus the wrist frames.
     """
     from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION
+    from prismatic.vla.datasets.rlds.reader import load_builder
 
     dataset_dir = data_dir / DATASET_NAME
     info = dataset_dir / DATASET_VERSION / "dataset_info.json"
     if info.is_file():
-        held = sum(int(n) for split in json.loads(info.read_text())["splits"] for n in split["shardLengths"])
+        builder = load_builder(f"{DATASET_NAME}:{DATASET_VERSION}", data_dir)
+        held = sum(split.num_examples for split in builder.info.splits.values())
         if held != episodes_per_task * len(tasks):
             raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds {held} demonstrations, not the "
                              f"{episodes_per_task} per task x {len(tasks)} tasks asked for: training on them would "

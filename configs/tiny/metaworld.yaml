@@ -1,7 +1,7 @@
 # The quick start's training run (vla_scripts/quickstart.py step 2) in the first release's configuration (token
 # head, third-person camera; `quickstart.py --head tokens --action-chunk 1 --no-wrist`): the tiny fused VLA on the
 # Meta-World demonstrations, 2,500 steps of 32 with a cosine learning-rate decay, about 24 min on 2 CPU cores. The
-# quick start's default adds `--vla.action_head l1 --vla.action_chunk 8 --vla.camera_views '[primary, wrist]'`.
+# quick start's default, the l1 head with 8-step chunks and the wrist camera, is configs/tiny/metaworld-l1-k8-wrist.yaml.
 #   python scripts/collect_metaworld.py --out quickstart_out/data       (or run the quick start once)
 #   python vla_scripts/train.py --config_path configs/tiny/metaworld.yaml
 # Hyperparameters: the registered experiment tiny+mx-metaworld (prismatic/conf/vla.py); this file sets run-level

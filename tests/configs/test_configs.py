@@ -13,6 +13,7 @@ steps through ``vla_scripts/train.py --config_path``; the launch scripts are val
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
 import subprocess
@@ -42,6 +43,7 @@ PROMISED = {
     "tiny+mx-tiny-bridge": "tiny/tiny-bridge.yaml",
     "tiny+mx-tiny-mix": "tiny/tiny-mix.yaml",
     "tiny+mx-metaworld": "tiny/metaworld.yaml",
+    "tiny+mx-metaworld-l1-k8-wrist": "tiny/metaworld-l1-k8-wrist.yaml",
 }
 
 
@@ -153,16 +155,33 @@ def test_tiny_file_trains_two_steps(tmp_path: Path) -> None:
     _train_two_steps(CONFIGS / "tiny/tiny-bridge.yaml", tmp_path, "--data_root_dir", str(tmp_path / "data"))
 
 
+def test_quickstart_default_is_the_named_config() -> None:
+    """The registered default recipe is what the quick start trains by default: ``tiny+mx-metaworld`` plus the
+    default variant's overrides, so the recipe file and ``quickstart.py`` cannot drift apart."""
+    from prismatic.eval.metaworld.variants import QUICKSTART_DEFAULT
+
+    via_quickstart = draccus.parse(TrainConfig, args=["--vla.type", "tiny+mx-metaworld",
+                                                      *QUICKSTART_DEFAULT.train_args()]).vla
+    named = VLAConfig.named("tiny+mx-metaworld-l1-k8-wrist")
+    assert dataclasses.asdict(via_quickstart) | {"vla_id": named.vla_id} == dataclasses.asdict(named)
+    assert (named.action_head, named.action_chunk, named.camera_views) == ("l1", 8, ("primary", "wrist"))
+
+
 @pytest.mark.slow
-def test_metaworld_file_trains_two_steps(tmp_path: Path) -> None:
+@pytest.mark.parametrize("recipe", ["tiny/metaworld.yaml", "tiny/metaworld-l1-k8-wrist.yaml"])
+def test_metaworld_file_trains_two_steps(tmp_path: Path, recipe: str) -> None:
     from prismatic.eval.metaworld.dataset import write_dataset
     from prismatic.eval.metaworld.experts import expert_episodes
 
     write_dataset(expert_episodes("button-press-topdown-v3", 1, seed=0, size=64), tmp_path / "data", size=64,
                   progress=False)
-    run_dir = _train_two_steps(CONFIGS / "tiny/metaworld.yaml", tmp_path, "--data_root_dir", str(tmp_path / "data"),
+    run_dir = _train_two_steps(CONFIGS / recipe, tmp_path, "--data_root_dir", str(tmp_path / "data"),
                                "--export_dtype", "fp32")
     assert "metaworld_mt" in (run_dir / "dataset_statistics.json").read_text()
+    named = VLAConfig.named(_raw(CONFIGS / recipe)["vla"]["type"])
+    config = json.loads((run_dir / "hf" / "config.json").read_text())
+    assert (config["action_head"], config["action_chunk"], config["num_images_in_input"]) == (
+        named.action_head, named.action_chunk, len(named.camera_views))
 
 
 @pytest.mark.slow

@@ -91,18 +91,17 @@ def test_quickstart_quick_with_image_augmentation_through_the_server(tmp_path) -
 
 
 def test_reused_demonstrations_must_match_the_count_asked_for(tmp_path) -> None:
-    """A folder collected with 100 demonstrations per task is not silently reused for a run that asks for 200."""
+    """A folder collected with 2 demonstrations per task is not silently reused for a run that asks for 3."""
     import importlib.util
 
-    from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION
+    from prismatic.eval.metaworld.dataset import write_dataset
+    from prismatic.eval.metaworld.experts import expert_episodes
 
     spec = importlib.util.spec_from_file_location("quickstart", ROOT / "vla_scripts/quickstart.py")
     quickstart = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(quickstart)
-    info = tmp_path / "data" / DATASET_NAME / DATASET_VERSION / "dataset_info.json"
-    info.parent.mkdir(parents=True)
-    info.write_text(json.dumps({"splits": [{"name": "train", "shardLengths": ["150", "150"]}]}))
-    tasks = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
-    assert quickstart.collect_demonstrations(tmp_path / "data", tasks, 100, seed=0) is None  # reused as it is
-    with pytest.raises(SystemExit, match="holds 300 demonstrations, not the 200 per task x 3 tasks"):
-        quickstart.collect_demonstrations(tmp_path / "data", tasks, 200, seed=0)
+    tasks = ["button-press-topdown-v3"]
+    write_dataset(expert_episodes(tasks[0], 2, seed=0, size=32), tmp_path / "data", size=32, progress=False)
+    assert quickstart.collect_demonstrations(tmp_path / "data", tasks, 2, seed=0) is None  # reused as it is
+    with pytest.raises(SystemExit, match="holds 2 demonstrations, not the 3 per task x 1 tasks"):
+        quickstart.collect_demonstrations(tmp_path / "data", tasks, 3, seed=0)
