@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -23,6 +25,7 @@ def readme_block(after: str) -> list[str]:
     return [line for line in block.group(1).splitlines() if line.strip() and not line.startswith("#")]
 
 
+@pytest.mark.slow  # two torchrun ranks for a minute; the distributed trainer tests cover the path by default
 def test_the_two_rank_cpu_torchrun_example_runs_as_printed(tmp_path) -> None:
     lines = readme_block("The same `torchrun` path on a laptop")
     assert len(lines) == 2 and lines[1].startswith("torchrun --nproc_per_node 2")

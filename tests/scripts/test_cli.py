@@ -3,6 +3,7 @@ answers ``--help``, and the cheap ones run for real. (The library behind each is
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -39,15 +40,55 @@ def run(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, check=check, timeout=300)
 
 
+def run_main(capsys: pytest.CaptureFixture, script: str, *args: str) -> tuple[int, str, str]:
+    """``script``'s ``main(args)`` in this process (no interpreter and TensorFlow start per call): exit code, out, err."""
+    spec = importlib.util.spec_from_file_location(Path(script).stem, ROOT / script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    capsys.readouterr()
+    try:
+        code = module.main(list(args)) or 0
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def test_every_script_is_listed() -> None:
     scripts = {str(p.relative_to(ROOT)) for p in [*ROOT.glob("scripts/*.py"), *ROOT.glob("vla_scripts/*.py")]}
     assert scripts - {"vla_scripts/train.py"} == set(HELP)
 
 
+# Runs every script's ``--help`` as ``__main__`` in one fresh interpreter (one torch / TensorFlow import for all of
+# them, not one each) and prints {script: [exit code, stdout]} as JSON.
+_HELP_ALL = """
+import contextlib, io, json, runpy, sys
+out = {}
+for script in sys.argv[1:]:
+    sys.argv, buf, code = [script, "--help"], io.StringIO(), None
+    with contextlib.redirect_stdout(buf):
+        try:
+            runpy.run_path(script, run_name="__main__")
+        except SystemExit as e:
+            code = e.code
+        except Exception as e:  # reported against this script only
+            code = repr(e)
+    out[script] = [code, buf.getvalue()]
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def help_texts() -> dict[str, list]:
+    proc = run("-c", _HELP_ALL, *sorted(HELP))
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 @pytest.mark.parametrize("script", sorted(HELP))
-def test_help(script: str) -> None:
-    out = run(script, "--help")
-    assert "usage" in out.stdout and HELP[script] in out.stdout, out.stdout + out.stderr
+def test_help(script: str, help_texts: dict[str, list]) -> None:
+    code, text = help_texts[script]
+    assert code in (0, None), f"{script} --help exited with {code}: {text}"
+    assert "usage" in text and HELP[script] in text, text
 
 
 def test_count_params_prints_one_json_object() -> None:
@@ -57,7 +98,7 @@ def test_count_params_prints_one_json_object() -> None:
     assert counts["trainable_params"] == pytest.approx(6760.4e6, rel=0.005)
 
 
-def test_convert_to_rlds_writes_and_prints_the_registration(tmp_path: Path) -> None:
+def test_convert_to_rlds_writes_and_prints_the_registration(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     episode = tmp_path / "episodes" / "episode_000"
     episode.mkdir(parents=True)
     for t in range(3):
@@ -65,30 +106,30 @@ def test_convert_to_rlds_writes_and_prints_the_registration(tmp_path: Path) -> N
     np.save(episode / "actions.npy", np.zeros((3, 4), np.float32))
     (episode / "instruction.txt").write_text("push the button\n")
     args = ["scripts/convert_to_rlds.py", "--episodes", str(tmp_path / "episodes"), "--out", str(tmp_path / "data")]
-    out = run(*args, "--name", "my_robot")
-    assert (tmp_path / "data" / "my_robot" / "1.0.0").is_dir()
-    assert "register_dataset(" in out.stdout and "'my_robot'" in out.stdout
-    again = run(*args, "--name", "my_robot", check=False)  # the version folder exists, no --overwrite
-    assert again.returncode == 2 and "error: " in again.stderr and "exists" in again.stderr
-    bad_name = run(*args, "--name", "My-Robot", check=False)
-    assert bad_name.returncode == 2 and "snake_case" in bad_name.stderr
+    code, out, err = run_main(capsys, *args, "--name", "my_robot")
+    assert code == 0 and (tmp_path / "data" / "my_robot" / "1.0.0").is_dir(), out + err
+    assert "register_dataset(" in out and "'my_robot'" in out
+    code, _, err = run_main(capsys, *args, "--name", "my_robot")  # the version folder exists, no --overwrite
+    assert code == 2 and "error: " in err and "exists" in err
+    code, _, err = run_main(capsys, *args, "--name", "My-Robot")
+    assert code == 2 and "snake_case" in err
 
 
-def test_convert_lerobot_both_ways_and_errors(tmp_path: Path) -> None:
+def test_convert_lerobot_both_ways_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     from prismatic.vla.datasets.lerobot.writer import write_lerobot_dataset
 
     frames = np.zeros((3, 16, 16, 3), np.uint8)
     write_lerobot_dataset([{"observation.images.top": frames, "action": np.zeros((3, 4), np.float32),
                             "task": "push the button"}], tmp_path / "lr", fps=10, video_codec=None)
-    out = run("scripts/convert_lerobot.py", "to-rlds", "--lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "rlds"),
-              "--name", "pushed")
-    assert (tmp_path / "rlds" / "pushed" / "1.0.0").is_dir(), out.stdout + out.stderr
-    out = run("scripts/convert_lerobot.py", "to-lerobot", "--data-dir", str(tmp_path / "rlds"), "--name", "pushed",
-              "--out", str(tmp_path / "again"))
-    assert (tmp_path / "again" / "meta" / "info.json").is_file()
-    assert "register_lerobot_dataset(" in out.stdout and "'observation.images.top'" in out.stdout
-    bad = run("scripts/convert_lerobot.py", "snippet", "--lerobot", str(tmp_path), "--name", "x", check=False)
-    assert bad.returncode == 2 and "meta/info.json is missing" in bad.stderr
+    code, out, err = run_main(capsys, "scripts/convert_lerobot.py", "to-rlds", "--lerobot", str(tmp_path / "lr"),
+                              "--out", str(tmp_path / "rlds"), "--name", "pushed")
+    assert code == 0 and (tmp_path / "rlds" / "pushed" / "1.0.0").is_dir(), out + err
+    code, out, err = run_main(capsys, "scripts/convert_lerobot.py", "to-lerobot", "--data-dir", str(tmp_path / "rlds"),
+                              "--name", "pushed", "--out", str(tmp_path / "again"))
+    assert code == 0 and (tmp_path / "again" / "meta" / "info.json").is_file(), out + err
+    assert "register_lerobot_dataset(" in out and "'observation.images.top'" in out
+    code, _, err = run_main(capsys, "scripts/convert_lerobot.py", "snippet", "--lerobot", str(tmp_path), "--name", "x")
+    assert code == 2 and "meta/info.json is missing" in err
 
 
 def test_the_stage_benchmark_compares_with_bf16_eager_wherever_it_is_listed(tmp_path: Path) -> None:

@@ -36,6 +36,7 @@ def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow  # a second full collection (about 45 s)
 def test_one_worker_writes_the_same_dataset_as_two(data_dir: Path, tmp_path: Path) -> None:
     _collect(tmp_path, workers=1)
     parallel, serial = _episodes(data_dir), _episodes(tmp_path)
