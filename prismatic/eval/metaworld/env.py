@@ -201,7 +201,9 @@ class MetaWorldEnv:
     ``[4]``: hand xyz and gripper opening in [0, 1], Meta-World's ``state[:4]``, the proprioceptive part of its
     39-D observation and what the dataset records as its state), ``sim_state`` (the whole 39-D state, which the
     scripted experts read) and, with ``wrist=True``, ``image_wrist`` (uint8 ``[size, size, 3]`` from
-    :data:`WRIST_CAMERA`). Episodes end on success (``terminate_on_success``) or after ``max_steps``
+    :data:`WRIST_CAMERA`). ``primary=False`` leaves ``image`` out and renders nothing (physics only: for policies
+    that read no pixels, such as the scripted expert and the random baseline; rendering is most of a step's cost, and
+    it reads the simulation without changing it). Episodes end on success (``terminate_on_success``) or after ``max_steps``
     (truncation). Use as a context manager or call ``close``.
     """
 
@@ -216,9 +218,11 @@ class MetaWorldEnv:
         size: int = 128,
         max_steps: int | None = None,
         wrist: bool = False,
+        primary: bool = True,
     ) -> None:
         import_metaworld()
         self.task, self.split, self.size, self.camera, self.wrist = task, split, size, camera, wrist
+        self.primary = primary
         self.instruction = instruction_for(task)
         self.max_steps = max_steps or DEFAULT_MAX_STEPS.get(task, FALLBACK_MAX_STEPS)
         if not 0 < self.max_steps <= MAX_PATH_LENGTH:
@@ -282,10 +286,11 @@ class MetaWorldEnv:
 
     def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
         obs = {
-            "image": self.render(),
             "proprio": np.asarray(state[:4], dtype=np.float32),
             "sim_state": np.asarray(state, dtype=np.float64),
         }
+        if self.primary:
+            obs["image"] = self.render()
         if self.wrist:
             obs["image_wrist"] = self.render_wrist()
         return obs

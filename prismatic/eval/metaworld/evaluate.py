@@ -13,6 +13,8 @@ are asked for with attributes, and only then rendered and passed as keyword argu
   rendering them costs as much as the primary frames, so they are drawn only for a policy that asks);
 - ``needs_proprio = True``: ``proprios=`` (float32 ``[B, 4]``, the raw state: hand xyz, gripper opening);
 - ``needs_sim_state = True`` (the scripted expert baseline): ``sim_states=`` (float64 ``[B, 39]``).
+- ``needs_image = False`` (the scripted expert, the random policy): the primary frames are not rendered (unless
+  videos are asked for) and ``images`` holds ``None`` per episode; the episodes are the same, several times faster.
 
 The harness keeps ``n_parallel_envs`` episodes running in lockstep and calls the policy once per step for all of
 them (policy inference is the slow part); a finished episode's slot immediately starts the next one, across task
@@ -47,8 +49,9 @@ class BatchPolicy(Protocol):
 
 
 def _needs(policy: Any, what: str) -> bool:
-    """Whether ``policy`` asks for input ``what`` (``wrist``, ``proprio``, ``sim_state``)."""
-    return bool(getattr(policy, f"needs_{what}", False))
+    """Whether ``policy`` asks for input ``what`` (``image``: unless it says not; ``wrist``, ``proprio``,
+    ``sim_state``: only when it says so)."""
+    return bool(getattr(policy, f"needs_{what}", what == "image"))
 
 
 @dataclass
@@ -66,7 +69,7 @@ class _Episode:
 
 
 def _act(policy: BatchPolicy, observations: list[dict[str, np.ndarray]], instructions: list[str]) -> np.ndarray:
-    images = [o["image"] for o in observations]
+    images = [o.get("image") for o in observations]
     inputs: dict[str, Any] = {}
     if _needs(policy, "wrist"):
         inputs["wrist_images"] = [o["image_wrist"] for o in observations]
@@ -138,6 +141,7 @@ def evaluate(
     """
     tasks = list(tasks)
     wrist = _needs(policy, "wrist")
+    primary = _needs(policy, "image") or video_dir is not None
     instructions = {task: instruction_for(task) for task in tasks}
     queue = deque((task, i) for task in tasks for i in range(episodes_per_task))
     outcomes: dict[str, list[dict[str, Any]]] = {task: [] for task in tasks}
@@ -161,7 +165,7 @@ def evaluate(
                 env.close()
             env = envs[slot] = MetaWorldEnv(
                 task, split="eval", seed=seed, num_goals=episodes_per_task, camera=camera, size=size,
-                max_steps=max_steps, wrist=wrist,
+                max_steps=max_steps, wrist=wrist, primary=primary,
             )
             limits[task] = env.max_steps
         obs = env.reset(goal_index=index)

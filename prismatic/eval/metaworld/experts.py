@@ -28,6 +28,7 @@ class ExpertPolicy:
     """Meta-World's scripted expert (``metaworld.policies``) of each task, batched."""
 
     needs_sim_state = True
+    needs_image = False  # it acts on the simulator's state
 
     def __init__(self) -> None:
         self._policy_classes = import_metaworld().policies.ENV_POLICY_MAP
@@ -57,6 +58,8 @@ class ExpertPolicy:
 
 class RandomPolicy:
     """Uniform random actions: xyz in [-1, 1], gripper in [0, 1] (seeded)."""
+
+    needs_image = False
 
     def __init__(self, seed: int = 0) -> None:
         self._rng = np.random.default_rng(seed)

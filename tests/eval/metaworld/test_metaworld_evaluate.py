@@ -101,3 +101,37 @@ def test_plot_training_curves(tmp_path: Path) -> None:
     metrics.write_text("\n".join(json.dumps(line) for line in lines) + "\n")
     out = plot_training_curves(metrics, tmp_path / "plots" / "curves.png")
     assert Image.open(out).size[0] > 300
+
+
+class _Unrendered(ExpertPolicy):
+    """The expert, recording what the harness gives it for ``images`` (it asks for no frames)."""
+
+    def __init__(self, needs_image: bool) -> None:
+        super().__init__()
+        self.needs_image, self.images = needs_image, []
+
+    def act_batch(self, images: list, instructions: list[str], sim_states: np.ndarray) -> np.ndarray:
+        self.images.extend(images)
+        return super().act_batch(images, instructions, sim_states)
+
+
+def test_policies_that_read_no_pixels_get_no_frames_and_the_same_episodes() -> None:
+    """The baselines skip rendering (``needs_image = False``): the same episodes, step for step, as when rendered."""
+    assert ExpertPolicy.needs_image is False and RandomPolicy.needs_image is False
+    runs = {}
+    for needs_image in (True, False):
+        policy = _Unrendered(needs_image)
+        runs[needs_image] = evaluate(policy, ["reach-v3"], episodes_per_task=2, n_parallel_envs=2,
+                                     progress=False)["tasks"]["reach-v3"]["per_episode"]
+        if needs_image:
+            assert all(image.shape == (128, 128, 3) for image in policy.images)
+        else:
+            assert policy.images and all(image is None for image in policy.images)
+    assert runs[True] == runs[False] and all(r["success"] for r in runs[True])
+
+    class _RenderedRandom(RandomPolicy):
+        needs_image = True
+
+    rendered = evaluate(_RenderedRandom(seed=3), ["reach-v3"], episodes_per_task=2, max_steps=15, progress=False)
+    plain = evaluate(RandomPolicy(seed=3), ["reach-v3"], episodes_per_task=2, max_steps=15, progress=False)
+    assert rendered["tasks"]["reach-v3"]["per_episode"] == plain["tasks"]["reach-v3"]["per_episode"]
