@@ -203,8 +203,8 @@ class MetaWorldEnv:
     scripted experts read) and, with ``wrist=True``, ``image_wrist`` (uint8 ``[size, size, 3]`` from
     :data:`WRIST_CAMERA`). ``primary=False`` leaves ``image`` out and renders nothing (physics only: for policies
     that read no pixels, such as the scripted expert and the random baseline; rendering is most of a step's cost, and
-    it reads the simulation without changing it). Episodes end on success (``terminate_on_success``) or after ``max_steps``
-    (truncation). Use as a context manager or call ``close``.
+    it reads the simulation without changing it). Episodes end on success (``terminate_on_success``) or after
+    ``max_steps`` (truncation). Use as a context manager or call ``close``.
     """
 
     def __init__(
