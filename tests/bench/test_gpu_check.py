@@ -18,7 +18,8 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_cpu_tiny_mode_prints_a_row_for_every_part() -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
     out = subprocess.run([sys.executable, "-m", "prismatic.bench.gpu_check", "--device", "cpu", "--tiny",
-                          "--fsdp-layers", "2", "--steps", "1"], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+                          "--fsdp-layers", "2", "--steps", "1"],
+                         capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     lines = out.stdout.strip().splitlines()
     assert lines[0].startswith("GPU check: CPU") and "tiny-dinosiglip+tiny-llama" in lines[0]

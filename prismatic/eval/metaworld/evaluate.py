@@ -45,13 +45,13 @@ GIF_FRAME_MS = 40
 class BatchPolicy(Protocol):
     """What :func:`evaluate` needs of a policy (see the module docstring for the optional inputs)."""
 
-    def act_batch(self, images: list[np.ndarray], instructions: list[str], **inputs: Any) -> np.ndarray: ...
+    def act_batch(self, images: list[Optional[np.ndarray]], instructions: list[str], **inputs: Any) -> np.ndarray:
+        """``images`` are frames, or ``None`` each for a policy whose ``needs_image`` is ``False``."""
 
 
 def _needs(policy: Any, what: str) -> bool:
-    """Whether ``policy`` asks for input ``what`` (``image``: unless it says not; ``wrist``, ``proprio``,
-    ``sim_state``: only when it says so)."""
-    return bool(getattr(policy, f"needs_{what}", what == "image"))
+    """Whether ``policy`` asks for input ``what`` (``wrist``, ``proprio``, ``sim_state``)."""
+    return bool(getattr(policy, f"needs_{what}", False))
 
 
 @dataclass
@@ -141,7 +141,7 @@ def evaluate(
     """
     tasks = list(tasks)
     wrist = _needs(policy, "wrist")
-    primary = _needs(policy, "image") or video_dir is not None
+    primary = bool(getattr(policy, "needs_image", True)) or video_dir is not None  # frames unless it says not
     instructions = {task: instruction_for(task) for task in tasks}
     queue = deque((task, i) for task in tasks for i in range(episodes_per_task))
     outcomes: dict[str, list[dict[str, Any]]] = {task: [] for task in tasks}
