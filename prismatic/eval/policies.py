@@ -53,6 +53,10 @@ class InProcessPolicy(_AsksForInputs):
         """The model's inputs, as ``/metadata`` would name them (``image``, ``instruction``, ``image_wrist``, ...)."""
         return self.policy.inputs
 
+    def warmup(self) -> float:
+        """The policy's warm-up (and a compiled one's compilation) in this thread, where :meth:`act_batch` runs."""
+        return self.policy.warmup(in_worker=False)
+
     def act_batch(self, images: list[np.ndarray], instructions: list[str],
                   wrist_images: Optional[Sequence[np.ndarray]] = None,
                   proprios: Optional[Sequence[np.ndarray]] = None) -> np.ndarray:

@@ -238,19 +238,25 @@ class Policy:
         sizes = [1 << i for i in range(self.max_batch_size.bit_length()) if 1 << i < self.max_batch_size]
         return [*sizes, self.max_batch_size]
 
-    def warmup(self, timeout: float | None = 600.0) -> float:
-        """One prediction on a gray frame through the worker, so the first real request doesn't pay for lazy
-        initialization (kernel selection, CUDA context, the worker's thread pool); a compiled policy also compiles
-        every batch bucket here. Returns its seconds."""
+    def warmup(self, timeout: float | None = 600.0, in_worker: bool = True) -> float:
+        """One prediction on a gray frame, so the first real request doesn't pay for lazy initialization (kernel
+        selection, CUDA context, the thread pool); a compiled policy also compiles every batch bucket here. Returns
+        its seconds.
+
+        ``in_worker``: through the batching thread, where a server's requests run (the default); ``False`` in the
+        calling thread, for callers that only use :meth:`predict` (the evaluation harness), so that no second thread
+        ever runs torch beside them: two threads' intra-op pools on a 2-core machine can starve each other.
+        """
         start = time.perf_counter()
         gray = np.full((224, 224, 3), 128, np.uint8)
-        self.act(gray, "warm up", self.unnorm_keys[0], timeout=timeout,
-                 image_wrist=gray if self.num_images > 1 else None,
-                 proprio=np.zeros(self.proprio_dim) if self.proprio_dim else None)
-        for size in self.batch_buckets[1:] if self.compile else []:
+        wrist = gray if self.num_images > 1 else None
+        state = np.zeros(self.proprio_dim) if self.proprio_dim else None
+        if in_worker:
+            self.act(gray, "warm up", self.unnorm_keys[0], timeout=timeout, image_wrist=wrist, proprio=state)
+        sizes = self.batch_buckets if self.compile else [1]
+        for size in sizes[1:] if in_worker else sizes:
             self.predict([gray] * size, ["warm up"] * size, self.unnorm_keys[0],
-                         [gray] * size if self.num_images > 1 else None,
-                         [np.zeros(self.proprio_dim)] * size if self.proprio_dim else None)
+                         None if wrist is None else [wrist] * size, None if state is None else [state] * size)
         return time.perf_counter() - start
 
     def _prepare(self, image: np.ndarray) -> np.ndarray:

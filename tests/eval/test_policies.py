@@ -22,6 +22,19 @@ def test_in_process_policy_is_batched_predict_action(rng) -> None:
         np.testing.assert_allclose(row, model.predict_action(**processor(vla_prompt(text), img), unnorm_key="metaworld_mt"))
 
 
+def test_in_process_warm_up_runs_in_the_calling_thread(rng) -> None:
+    """The harness predicts in its own thread; its warm-up must not start the server's batching thread, whose
+    intra-op pool would run beside the caller's (a 2-core CI run once stalled in that pair)."""
+    import threading
+
+    model, processor = make_tiny_vla(norm_stats=tiny_norm_stats(action_dim=4, key="metaworld_mt"))
+    policy = InProcessPolicy(model, processor, unnorm_key="metaworld_mt")
+    before = {t.name for t in threading.enumerate()}
+    assert policy.warmup() > 0
+    assert policy.policy._worker is None and {t.name for t in threading.enumerate()} == before
+    assert policy.act_batch([random_image(rng)], ["open the drawer"]).shape == (1, 4)
+
+
 def _tiny_two_view_proprio_policy() -> InProcessPolicy:
     """A tiny l1-head model with ``num_images_in_input=2, proprio_dim=4`` and Meta-World-shaped statistics."""
     from prismatic.conf.models import ModelConfig

@@ -41,14 +41,11 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
         set_precision(model, vision=variant.vision, llm=variant.llm)
         policy = InProcessPolicy(model, processor, unnorm_key=unnorm_key, center_crop=center_crop,
                                  compile=variant.compiled)
-        try:  # the policy's batching thread ends even when an evaluation fails
-            warmup = policy.policy.warmup(timeout=None)
-            start = time.perf_counter()
-            result = evaluate(policy, tasks, episodes_per_task, max_steps, seed=seed, progress=False,
-                              execute_steps=execute_steps)
-            eval_seconds = time.perf_counter() - start
-        finally:
-            policy.policy.close()
+        warmup = policy.warmup()  # in this thread, like every prediction of the evaluation
+        start = time.perf_counter()
+        result = evaluate(policy, tasks, episodes_per_task, max_steps, seed=seed, progress=False,
+                          execute_steps=execute_steps)
+        eval_seconds = time.perf_counter() - start
         rows.append({"variant": variant.name, "mean_success_rate": result["mean_success_rate"],
                      "mean_success_stderr": result["mean_success_stderr"],
                      "tasks": {t: r["success_rate"] for t, r in result["tasks"].items()},
