@@ -55,6 +55,18 @@ def to_pil_rgb(image: Any) -> Image.Image:
     return image
 
 
+def normalized_chw(image: Image.Image, mean: Sequence[float], std: Sequence[float]) -> np.ndarray:
+    """``TVF.normalize(TVF.to_tensor(image), mean, std)``, bit for bit, as a float32 ``[3, H, W]`` array.
+
+    In numpy rather than torch because torch splits these element-wise ops over its intra-op threads: in training
+    this runs per frame beside tf.data's threads, and with two torch threads on a busy 2-core CPU OpenMP's waits made
+    it 3-20x slower per frame (docs/benchmarks.md). The operations and their float32 rounding are torchvision's.
+    """
+    pixels = np.asarray(image, dtype=np.float32) / np.float32(255)
+    pixels = (pixels - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
+    return np.ascontiguousarray(pixels.transpose(2, 0, 1))
+
+
 class PrismaticImageProcessor(BaseImageProcessor):
     """Resize (or letterbox), centre crop and normalize once per vision backbone; stack along channels."""
 
@@ -141,8 +153,8 @@ class PrismaticImageProcessor(BaseImageProcessor):
             img = TVF.resize(image, size=list(size) if isinstance(size, (list, tuple)) else size,
                              interpolation=interpolation, **resize)
             img = TVF.center_crop(img, output_size=list(crop["output_size"]))
-            views.append(TVF.normalize(TVF.to_tensor(img), **norm))
-        return torch.cat(views, dim=0)
+            views.append(normalized_chw(img, norm["mean"], norm["std"]))
+        return torch.from_numpy(np.concatenate(views, axis=0))
 
     def __call__(self, images: Any, return_tensors: str | None = "pt", **kwargs: Any) -> BatchFeature:
         return self.preprocess(images, return_tensors=return_tensors, **kwargs)

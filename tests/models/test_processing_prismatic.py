@@ -29,6 +29,25 @@ def test_constant_image_normalizes_to_hand_computed_values() -> None:
         torch.testing.assert_close(pv[3 + c], torch.full((224, 224), siglip), atol=1e-6, rtol=0)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_transform_is_torchvisions_bit_for_bit_at_any_thread_count(threads) -> None:
+    """The normalization runs in numpy (no intra-op threads); its pixels equal torchvision's to_tensor + normalize."""
+    import torchvision.transforms.functional as TVF
+
+    rng = np.random.default_rng(0)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for size in (224, 37):
+            img = Image.fromarray(rng.integers(0, 256, (size, size + 5, 3), dtype=np.uint8))
+            ours = fused_processor(size=size).transform(img)
+            resized = TVF.resize(img, [size, size], interpolation=TVF.InterpolationMode.BICUBIC, antialias=True)
+            theirs = torch.cat([TVF.normalize(TVF.to_tensor(resized), m, s) for m, s in (DINO, SIGLIP)])
+            assert ours.dtype == torch.float32 and ours.is_contiguous() and torch.equal(ours, theirs)
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_resize_is_bicubic_antialiased() -> None:
     rng = np.random.default_rng(0)
     arr = rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)
