@@ -7,6 +7,7 @@ reduces gradients in fp32, as the paper trained.
 
 from __future__ import annotations
 
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Iterator
@@ -61,6 +62,12 @@ class FSDPStrategy:
             if isinstance(module, (Block, LlamaDecoderLayer)) or _is_projector(module):
                 fully_shard(module, mesh=mesh, mp_policy=mp, reshard_after_forward=reshard)
         fully_shard(model, mesh=mesh, mp_policy=mp, reshard_after_forward=reshard)
+        # FSDP2 warns on every run that the projector and the model return views (nn.Linear on a 3-D input does):
+        # an in-place op on such an output would skip the unit's pre-backward hook. Nothing writes into a unit's
+        # output in place here (the backward would then meet resharded parameters and fail; the two-rank
+        # accumulation and resume tests run it), so the two warnings are noise in every training log.
+        warnings.filterwarnings("ignore", message=r"FSDP2-wrapped module .* returned a view tensor",
+                                category=UserWarning)
         return model
 
     @staticmethod

@@ -30,7 +30,8 @@ def test_a_training_log_in_a_pipe_has_a_few_status_lines_and_no_start_up_noise(t
     assert proc.returncode == 0, err[-3000:]
 
     assert "\r" not in err
-    for noise in ("I0000", "oneDNN", "absl::InitializeLog", "absl: Load dataset info", "Generating train examples"):
+    for noise in ("I0000", "oneDNN", "absl::InitializeLog", "absl: Load dataset info", "Generating train examples",
+                  "returned a view tensor"):
         assert noise not in err, noise
     progress = [line for line in err.splitlines() if PROGRESS_LINE.search(line)]
     assert 2 <= len(progress) <= 6, progress  # training: start and end (a 30 s interval); statistics, if computed
