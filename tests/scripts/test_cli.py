@@ -3,7 +3,6 @@ answers ``--help``, and the cheap ones run for real. (The library behind each is
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -12,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from repo_scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -42,9 +42,7 @@ def run(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 def run_main(capsys: pytest.CaptureFixture, script: str, *args: str) -> tuple[int, str, str]:
     """``script``'s ``main(args)`` in this process (no interpreter and TensorFlow start per call): exit code, out, err."""
-    spec = importlib.util.spec_from_file_location(Path(script).stem, ROOT / script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script(script)
     capsys.readouterr()
     try:
         code = module.main(list(args)) or 0

@@ -2,16 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-
-from repo_scripts import REPO
+from repo_scripts import load_script
 
 
 def load_runner():
-    spec = importlib.util.spec_from_file_location("run_metaworld_experiments", REPO / "scripts/run_metaworld_experiments.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("scripts/run_metaworld_experiments.py")
 
 
 def test_train_steps_and_tasks_reach_every_quick_start(tmp_path, monkeypatch) -> None:

@@ -92,14 +92,12 @@ def test_quickstart_quick_with_image_augmentation_through_the_server(tmp_path) -
 
 def test_reused_demonstrations_must_match_the_count_asked_for(tmp_path) -> None:
     """A folder collected with 2 demonstrations per task is not silently reused for a run that asks for 3."""
-    import importlib.util
+    from repo_scripts import load_script
 
     from prismatic.eval.metaworld.dataset import write_dataset
     from prismatic.eval.metaworld.experts import expert_episodes
 
-    spec = importlib.util.spec_from_file_location("quickstart", ROOT / "vla_scripts/quickstart.py")
-    quickstart = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(quickstart)
+    quickstart = load_script("vla_scripts/quickstart.py")
     tasks = ["button-press-topdown-v3"]
     write_dataset(expert_episodes(tasks[0], 2, seed=0, size=32), tmp_path / "data", size=32, progress=False)
     assert quickstart.collect_demonstrations(tmp_path / "data", tasks, 2, seed=0) is None  # reused as it is
