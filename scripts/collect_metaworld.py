@@ -3,7 +3,7 @@
 lerobot``, as the LeRobot dataset ``metaworld_mt_lerobot``).
 
     python scripts/collect_metaworld.py --out DATA_DIR [--tasks window-open-v3,button-press-topdown-v3,drawer-open-v3]
-        [--episodes-per-task 100] [--size 128] [--seed 0] [--camera close] [--workers N] [--overwrite]
+        [--episodes-per-task 100] [--task-episodes TASK=N ...] [--size 128] [--seed 0] [--camera close] [--workers N] [--overwrite]
         [--format rlds|lerobot] [--video-codec av1|h264|h264-rgb|none] [--lerobot-version v3.0|v2.1]
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 from typing import Optional
 
-from prismatic.eval.metaworld.collect import DEFAULT_TASKS, collect
+from prismatic.eval.metaworld.collect import DEFAULT_TASKS, collect, parse_task_episodes
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA
 
 
@@ -34,6 +34,8 @@ def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--out", required=True, help="tfds data_dir to write metaworld_mt/1.0.0 into")
     parser.add_argument("--tasks", default=DEFAULT_TASKS, help="comma-separated Meta-World task names")
     parser.add_argument("--episodes-per-task", type=int, default=100)
+    parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
+                        help="another count for one task (repeatable), e.g. button-press-topdown-v3=135")
     parser.add_argument("--size", type=int, default=128, help="frame height and width in pixels")
     parser.add_argument("--seed", type=int, default=0, help="goal seed (training goals: MT1 seed 2 * seed)")
     parser.add_argument("--camera", default=DEFAULT_CAMERA, help="'close' or a Meta-World camera name")
@@ -45,14 +47,18 @@ def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--lerobot-version", default="v3.0", choices=("v3.0", "v2.1"), help="LeRobot layout")
     args = parser.parse_args(argv)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    try:
+        counts = parse_task_episodes(args.task_episodes, tasks, args.episodes_per_task)
+    except ValueError as e:
+        parser.error(str(e))
     if args.format == "lerobot":
         from prismatic.eval.metaworld.lerobot_dataset import collect_lerobot
 
-        return collect_lerobot(args.out, tasks, args.episodes_per_task, size=args.size, seed=args.seed,
+        return collect_lerobot(args.out, tasks, counts, size=args.size, seed=args.seed,
                                camera=args.camera, overwrite=args.overwrite, workers=args.workers,
                                video_codec=None if args.video_codec == "none" else args.video_codec,
                                version=args.lerobot_version)
-    return collect(args.out, tasks, args.episodes_per_task, size=args.size, seed=args.seed, camera=args.camera,
+    return collect(args.out, tasks, counts, size=args.size, seed=args.seed, camera=args.camera,
                    overwrite=args.overwrite, workers=args.workers)
 
 

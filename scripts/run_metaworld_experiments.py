@@ -12,6 +12,9 @@
     # twice the demonstrations per task, likewise in its own folder
     python scripts/run_metaworld_experiments.py --phase validation --variant metaworld --seeds 100,101,102 ...
         ... --episodes-per-task 200 --jobs 3 --out mw_demos200
+    # as many button-press transitions as the others' (its demonstrations are shorter), likewise in its own folder
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist ...
+        ... --seeds 100,101,102 --task-episodes button-press-topdown-v3=135 --jobs 3 --out mw_balanced
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
@@ -54,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes-per-task", type=int, default=None,
                         help="expert demonstrations per task of every quick start (default: the quick start's 100); "
                              "recorded in OUT like --train-steps")
+    parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
+                        help="another demonstration count for one task (repeatable); recorded in OUT likewise")
     parser.add_argument("--jobs", type=int, default=1,
                         help="seeds run at once, each quick start with cores/jobs torch threads (default 1)")
     parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
@@ -70,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     quickstart_args = (["--quick"] if args.quick else []) + (["--tasks", args.tasks] if args.tasks else [])
     quickstart_args += ["--train-steps", str(args.train_steps)] if args.train_steps else []
     quickstart_args += ["--episodes-per-task", str(args.episodes_per_task)] if args.episodes_per_task else []
+    quickstart_args += [arg for item in args.task_episodes for arg in ("--task-episodes", item)]
     try:
         records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
                                   str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,

@@ -2,6 +2,7 @@
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
         [--head tokens|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
+        [--episodes-per-task N] [--task-episodes TASK=N ...]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
    RLDS dataset with tensorflow-datasets (``OUT/data/metaworld_mt``: primary and wrist frames, state, actions);
@@ -35,7 +36,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Mapping, Optional
 
 from prismatic.eval.metaworld.variants import QUICKSTART_DEFAULT, Variant
 
@@ -54,6 +55,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=Path("quickstart_out"))
     parser.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated Meta-World v3 tasks")
     parser.add_argument("--episodes-per-task", type=int, default=100, help="expert demonstrations per task")
+    parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
+                        help="another count for one task (repeatable), e.g. button-press-topdown-v3=135")
     parser.add_argument("--eval-episodes", type=int, default=20, help="held-out-goal episodes per task")
     parser.add_argument("--train-steps", type=int, default=None, help="default: the experiment's max_steps")
     parser.add_argument("--eval-max-steps", type=int, default=None, help="episode cap (default: per task)")
@@ -89,27 +92,48 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.quick:
         args.episodes_per_task, args.eval_episodes, args.train_steps = 4, 2, args.train_steps or 3
         args.eval_max_steps = args.eval_max_steps or 20
+        args.task_episodes = []
+    from prismatic.eval.metaworld.collect import parse_task_episodes
+
+    try:
+        args.episode_counts = parse_task_episodes(args.task_episodes, [t for t in args.tasks.split(",") if t],
+                                                  args.episodes_per_task)
+    except ValueError as e:
+        parser.error(str(e))
     return args
 
 
-def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int, seed: int) -> Optional[float]:
+def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int | Mapping[str, int],
+                           seed: int) -> Optional[float]:
     """Collect the demonstrations unless this version of them is there; returns the minutes spent (``None``: reused).
 
-    An older version (1.0.0: no wrist frames) is left in place, untouched and no longer read: the pipeline reads
-    the newest version in ``metaworld_mt/``, and the new one holds the same episodes plus the wrist frames.
+    ``DATA_DIR/collection.json`` records the seed and the count per task; reusing demonstrations of another seed or
+    other counts is refused (data collected before that file existed is checked by its total). An older version
+    (1.0.0: no wrist frames) is left in place, untouched and no longer read: the pipeline reads the newest version
+    in ``metaworld_mt/``, and the new one holds the same episodes plus the wrist frames.
     """
+    from prismatic.eval.metaworld.collect import episode_counts
     from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION
     from prismatic.vla.datasets.rlds.reader import load_builder
 
+    counts = episode_counts(tasks, episodes_per_task)
+    asked = {"seed": seed, "episodes": counts}
+    record = data_dir / "collection.json"
     dataset_dir = data_dir / DATASET_NAME
     info = dataset_dir / DATASET_VERSION / "dataset_info.json"
     if info.is_file():
-        builder = load_builder(f"{DATASET_NAME}:{DATASET_VERSION}", data_dir)
-        held = sum(split.num_examples for split in builder.info.splits.values())
-        if held != episodes_per_task * len(tasks):
-            raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds {held} demonstrations, not the "
-                             f"{episodes_per_task} per task x {len(tasks)} tasks asked for: training on them would "
-                             f"mislabel the run. Use another --out, or delete {data_dir} to collect them again.")
+        fix = f"Use another --out, or delete {data_dir} to collect them again."
+        if record.is_file():
+            held = json.loads(record.read_text())
+            if held != asked:
+                raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds the demonstrations of {held}, not the "
+                                 f"{asked} asked for: training on them would mislabel the run. {fix}")
+        else:
+            builder = load_builder(f"{DATASET_NAME}:{DATASET_VERSION}", data_dir)
+            held = sum(split.num_examples for split in builder.info.splits.values())
+            if held != sum(counts.values()):
+                raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds {held} demonstrations, not the "
+                                 f"{_describe(counts)} asked for: training on them would mislabel the run. {fix}")
         print(f"[1/4] reusing the demonstrations in {dataset_dir / DATASET_VERSION}")
         return None
     old = sorted(path.parent.name for path in dataset_dir.glob("*/dataset_info.json"))
@@ -119,12 +143,20 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
               f"kept but no longer read; delete {dataset_dir / old[0]} to free the space). Runs already trained "
               f"in {data_dir.parent / 'runs'} are reused as they are: the primary frames, states and actions of "
               f"the two versions are the same.")
-    print(f"[1/4] collecting {episodes_per_task} expert demonstrations per task: {', '.join(tasks)}")
+    print(f"[1/4] collecting {_describe(counts)} expert demonstrations: {', '.join(tasks)}")
     from prismatic.eval.metaworld.collect import collect
 
     start = time.perf_counter()
-    collect(data_dir, tasks, episodes_per_task, seed=seed)
+    collect(data_dir, tasks, counts, seed=seed)
+    record.write_text(json.dumps(asked, indent=2) + "\n")
     return (time.perf_counter() - start) / 60
+
+
+def _describe(counts: Mapping[str, int]) -> str:
+    values = set(counts.values())
+    if len(values) == 1:
+        return f"{values.pop()} per task x {len(counts)} tasks"
+    return ", ".join(f"{n} {task}" for task, n in counts.items())
 
 
 def training_loop_minutes(metrics_jsonl: Path) -> float:
@@ -218,7 +250,7 @@ def main(argv: list[str] | None = None) -> dict:
     from prismatic.eval.metaworld.env import ensure_headless_gl
 
     ensure_headless_gl()  # fail now, naming the package to install, not after training
-    collect_minutes = collect_demonstrations(out / "data", tasks, args.episodes_per_task, args.seed)
+    collect_minutes = collect_demonstrations(out / "data", tasks, args.episode_counts, args.seed)
     run_dir, train_minutes, train_wall_minutes = train_vla(out / "data", out / "runs", args.train_steps, variant)
 
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
@@ -276,7 +308,8 @@ def main(argv: list[str] | None = None) -> dict:
         "image_aug": variant.image_aug,
         "center_crop": center_crop,  # how the frames were cropped at evaluation (None: a server that does not say)
         "checkpoint": str(run_dir / "hf"),
-        "settings": {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "eval_episodes": args.eval_episodes,
+        "settings": {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "episode_counts": args.episode_counts,
+                     "eval_episodes": args.eval_episodes,
                      "train_steps": args.train_steps, "eval_max_steps": args.eval_max_steps, "quick": args.quick},
     }
     results["end_to_end_minutes"] = (time.perf_counter() - start) / 60

@@ -103,3 +103,23 @@ def test_reused_demonstrations_must_match_the_count_asked_for(tmp_path) -> None:
     assert quickstart.collect_demonstrations(tmp_path / "data", tasks, 2, seed=0) is None  # reused as it is
     with pytest.raises(SystemExit, match="holds 2 demonstrations, not the 3 per task x 1 tasks"):
         quickstart.collect_demonstrations(tmp_path / "data", tasks, 3, seed=0)
+
+
+def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_counts(tmp_path) -> None:
+    """collection.json records the seed and each task's count: counts of the same total, or another seed's
+    goals, are refused; --task-episodes reaches the collection as a count per task."""
+    from repo_scripts import load_script
+
+    quickstart = load_script("vla_scripts/quickstart.py")
+    args = quickstart.parse_args(["--tasks", "reach-v3,drawer-open-v3", "--episodes-per-task", "2",
+                                  "--task-episodes", "reach-v3=1"])
+    assert args.episode_counts == {"reach-v3": 1, "drawer-open-v3": 2}
+    with pytest.raises(SystemExit):  # argparse's error: a task that is not in --tasks
+        quickstart.parse_args(["--tasks", "reach-v3", "--task-episodes", "drawer-open-v3=3"])
+
+    data = tmp_path / "data"
+    assert quickstart.collect_demonstrations(data, ["reach-v3"], {"reach-v3": 1}, seed=3) is not None  # collected
+    assert json.loads((data / "collection.json").read_text()) == {"seed": 3, "episodes": {"reach-v3": 1}}
+    assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3) is None  # reused
+    with pytest.raises(SystemExit, match="holds the demonstrations of .*'seed': 3.* not the .*'seed': 4"):
+        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=4)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Optional
+from typing import Any, Iterable, Iterator, Mapping, Optional
 
 import numpy as np
 
@@ -69,8 +69,8 @@ def write_lerobot(episodes: Iterable[dict[str, Any]], data_dir: str | os.PathLik
                                  overwrite=overwrite, **writer_kwargs)
 
 
-def collect_lerobot(out: str | Path, tasks: list[str], episodes_per_task: int, *, size: int = 128, seed: int = 0,
-                    camera: Optional[str] = None, overwrite: bool = False, workers: Optional[int] = None,
+def collect_lerobot(out: str | Path, tasks: list[str], episodes_per_task: int | Mapping[str, int], *,
+                    size: int = 128, seed: int = 0, camera: Optional[str] = None, overwrite: bool = False, workers: Optional[int] = None,
                     video_codec: Optional[str] = "av1", version: str = "v3.0") -> dict[str, dict[str, float]]:
     """:func:`prismatic.eval.metaworld.collect.collect`, written as a LeRobot dataset; same per-task summary."""
     from prismatic.eval.metaworld.collect import _parallel_episodes

@@ -9,17 +9,18 @@ import numpy as np
 import pytest
 import tensorflow_datasets as tfds
 
-from prismatic.eval.metaworld.collect import collect
+from prismatic.eval.metaworld.collect import collect, episode_counts, parse_task_episodes
 from prismatic.eval.metaworld.dataset import DATASET_CONFIG, DATASET_NAME, DATASET_VERSION, metaworld_transform
 from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS, from_env_action
 from prismatic.vla.datasets.rlds import reader
 from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS
 
 TASKS = ["reach-v3", "button-press-topdown-v3"]
+COUNTS = {"reach-v3": 1, "button-press-topdown-v3": 3}  # a count per task, as --task-episodes gives
 
 
 def _collect(out: Path, workers: int) -> dict:
-    return collect(out, TASKS, 2, workers=workers)
+    return collect(out, TASKS, COUNTS, workers=workers)
 
 
 def _episodes(data_dir: Path) -> list[dict]:
@@ -32,8 +33,23 @@ def _episodes(data_dir: Path) -> list[dict]:
 def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("metaworld_rlds")
     stats = _collect(out, workers=2)  # both tasks at once, in two processes
-    assert [stats[t]["episodes"] for t in TASKS] == [2, 2]
+    assert [stats[t]["episodes"] for t in TASKS] == [1, 3]
     return out
+
+
+def test_task_episodes_override_one_count() -> None:
+    assert parse_task_episodes([], TASKS, 100) == {"reach-v3": 100, "button-press-topdown-v3": 100}
+    assert parse_task_episodes(["button-press-topdown-v3=135"], TASKS, 100) == {
+        "reach-v3": 100, "button-press-topdown-v3": 135}
+    assert episode_counts(TASKS, 7) == {"reach-v3": 7, "button-press-topdown-v3": 7}
+    with pytest.raises(ValueError, match="takes TASK=N"):
+        parse_task_episodes(["button-press-topdown-v3:135"], TASKS, 100)
+    with pytest.raises(ValueError, match="'drawer-open-v3', which is not one of the tasks"):
+        parse_task_episodes(["drawer-open-v3=5"], TASKS, 100)
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        parse_task_episodes(["reach-v3=0"], TASKS, 100)
+    with pytest.raises(ValueError, match=r"missing \['button-press-topdown-v3'\]"):
+        episode_counts(TASKS, {"reach-v3": 3})
 
 
 @pytest.mark.slow  # a second full collection (about 45 s)
@@ -66,7 +82,7 @@ def test_dataset_reads_back_with_the_rlds_layout(data_dir: Path) -> None:
         task = episode["episode_metadata"]["task"].decode()
         assert first["language_instruction"].decode() == TASK_INSTRUCTIONS[task]
         seen_tasks.append(task)
-    assert sorted(seen_tasks) == sorted(TASKS * 2)
+    assert sorted(seen_tasks) == sorted(t for t, n in COUNTS.items() for _ in range(n))
 
 
 def test_registered_transform_gives_4d_actions_with_openvla_gripper(data_dir: Path) -> None:
