@@ -45,6 +45,11 @@ DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
 VLA_TYPE = "tiny+mx-metaworld"
 DATASET_MODULE = "prismatic.eval.metaworld.dataset"
 UNNORM_KEY = "metaworld_mt"
+#: Demonstrations of a task per demonstration of the others (``--episodes-per-task``), so that each task gets about
+#: as many training transitions: button-press-topdown's expert episodes are about 65 steps against about 88 for
+#: window-open and drawer-open. Chosen on validation seeds 100-102 by the rule docs/results.md wrote down before
+#: the runs ("As many button-press transitions as the other tasks'"); ``--task-episodes TASK=N`` overrides it.
+TASK_EPISODE_SCALE = {"button-press-topdown-v3": 1.35}
 #: Training checkpoints every this many steps (the trainer keeps the last two), so that an interrupted run resumes
 #: near where it stopped instead of from scratch (the trainer's default interval is the whole 2,500-step run).
 SAVE_INTERVAL = 250
@@ -54,9 +59,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("quickstart_out"))
     parser.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated Meta-World v3 tasks")
-    parser.add_argument("--episodes-per-task", type=int, default=100, help="expert demonstrations per task")
+    parser.add_argument("--episodes-per-task", type=int, default=100,
+                        help="expert demonstrations per task (button-press-topdown: 1.35x this, for as many "
+                             "transitions as the others)")
     parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
-                        help="another count for one task (repeatable), e.g. button-press-topdown-v3=135")
+                        help="another count for one task (repeatable), e.g. button-press-topdown-v3=100")
     parser.add_argument("--eval-episodes", type=int, default=20, help="held-out-goal episodes per task")
     parser.add_argument("--train-steps", type=int, default=None, help="default: the experiment's max_steps")
     parser.add_argument("--eval-max-steps", type=int, default=None, help="episode cap (default: per task)")
@@ -95,9 +102,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.task_episodes = []
     from prismatic.eval.metaworld.collect import parse_task_episodes
 
+    tasks = [t for t in args.tasks.split(",") if t]
+    scaled = [f"{task}={round(scale * args.episodes_per_task)}" for task, scale in TASK_EPISODE_SCALE.items()
+              if task in tasks]
     try:
-        args.episode_counts = parse_task_episodes(args.task_episodes, [t for t in args.tasks.split(",") if t],
-                                                  args.episodes_per_task)
+        args.episode_counts = parse_task_episodes(scaled + args.task_episodes, tasks, args.episodes_per_task)
     except ValueError as e:
         parser.error(str(e))
     return args

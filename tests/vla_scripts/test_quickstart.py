@@ -106,14 +106,21 @@ def test_reused_demonstrations_must_match_the_count_asked_for(tmp_path) -> None:
 
 
 def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_counts(tmp_path) -> None:
-    """collection.json records the seed and each task's count: counts of the same total, or another seed's
-    goals, are refused; --task-episodes reaches the collection as a count per task."""
+    """collection.json records the seed and each task's count: other counts, or another seed's goals, are refused;
+    --task-episodes and the default's button-press scale reach the collection as a count per task."""
     from repo_scripts import load_script
 
     quickstart = load_script("vla_scripts/quickstart.py")
     args = quickstart.parse_args(["--tasks", "reach-v3,drawer-open-v3", "--episodes-per-task", "2",
                                   "--task-episodes", "reach-v3=1"])
     assert args.episode_counts == {"reach-v3": 1, "drawer-open-v3": 2}
+    # the default task set: button-press-topdown gets 1.35x the others' count, unless overridden
+    args = quickstart.parse_args([])
+    assert args.episode_counts == {"window-open-v3": 100, "button-press-topdown-v3": 135, "drawer-open-v3": 100}
+    args = quickstart.parse_args(["--episodes-per-task", "200", "--task-episodes", "drawer-open-v3=50"])
+    assert args.episode_counts == {"window-open-v3": 200, "button-press-topdown-v3": 270, "drawer-open-v3": 50}
+    args = quickstart.parse_args(["--task-episodes", "button-press-topdown-v3=100"])
+    assert set(args.episode_counts.values()) == {100}
     with pytest.raises(SystemExit):  # argparse's error: a task that is not in --tasks
         quickstart.parse_args(["--tasks", "reach-v3", "--task-episodes", "drawer-open-v3=3"])
 
