@@ -103,10 +103,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     from prismatic.eval.metaworld.collect import parse_task_episodes
 
     tasks = [t for t in args.tasks.split(",") if t]
-    scaled = [f"{task}={round(scale * args.episodes_per_task)}" for task, scale in TASK_EPISODE_SCALE.items()
-              if task in tasks]
+    scaled = {task: round(TASK_EPISODE_SCALE.get(task, 1.0) * args.episodes_per_task) for task in tasks}
     try:
-        args.episode_counts = parse_task_episodes(scaled + args.task_episodes, tasks, args.episodes_per_task)
+        args.episode_counts = parse_task_episodes(args.task_episodes, tasks, scaled)
     except ValueError as e:
         parser.error(str(e))
     return args

@@ -49,9 +49,10 @@ def episode_counts(tasks: list[str], episodes_per_task: int | Mapping[str, int])
     return counts
 
 
-def parse_task_episodes(items: list[str], tasks: list[str], default: int) -> dict[str, int]:
-    """``["button-press-topdown-v3=135", ...]`` (``--task-episodes``) over ``default`` for the other tasks."""
-    counts = dict.fromkeys(tasks, default)
+def parse_task_episodes(items: list[str], tasks: list[str], default: int | Mapping[str, int]) -> dict[str, int]:
+    """``["button-press-topdown-v3=135", ...]`` (``--task-episodes``) over ``default`` (one count for all tasks, or a
+    count per task) for the tasks they do not name."""
+    counts = episode_counts(tasks, default)
     for item in items:
         task, sep, count = item.partition("=")
         if not sep or not count.strip().isdigit():
