@@ -102,10 +102,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.task_episodes = []
     from prismatic.eval.metaworld.collect import parse_task_episodes
 
-    tasks = [t for t in args.tasks.split(",") if t]
-    scaled = {task: round(TASK_EPISODE_SCALE.get(task, 1.0) * args.episodes_per_task) for task in tasks}
+    args.tasks = [t for t in args.tasks.split(",") if t]
+    scaled = {task: round(TASK_EPISODE_SCALE.get(task, 1.0) * args.episodes_per_task) for task in args.tasks}
     try:
-        args.episode_counts = parse_task_episodes(args.task_episodes, tasks, scaled)
+        args.episode_counts = parse_task_episodes(args.task_episodes, args.tasks, scaled)
     except ValueError as e:
         parser.error(str(e))
     return args
@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> dict:
     # because the model step is the bottleneck, as it should be) would bury the progress bars; errors still show
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     out = args.out.resolve()
-    tasks = [t for t in args.tasks.split(",") if t]
+    tasks = args.tasks
     from prismatic.eval.metaworld.env import ensure_headless_gl
 
     ensure_headless_gl()  # fail now, naming the package to install, not after training
