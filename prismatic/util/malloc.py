@@ -3,11 +3,11 @@
 glibc gives a thread that allocates while the existing arenas are busy an arena of its own (64 MiB heaps, up to
 8 per core by default), and memory freed in one arena is not handed to another. tf.data runs about a hundred
 threads in a training process, so decoded frames and shuffle-buffer entries freed by one thread pile up as free
-space in many arenas: resident memory climbs for hours, the "memory leak" that users of the release's RLDS loader
-hit (openvla/openvla#39, #167, #219). Two arenas keep the free space where the next allocation finds it; on the
-quick start's data the pipeline alone grew 0.25 instead of 1.2 MB a batch and held 3.2 instead of 4.3 GB after 800
-batches, at the same speed, and a training process held 1-1.5 GB less at the same step, though it still grew
-(docs/benchmarks.md, "Host memory of the data pipeline").
+space in many arenas: resident memory climbs, one half of the "memory leak" that users of the release's RLDS
+loader hit (openvla/openvla#39, #167, #219; the other half, frames that kept their whole trajectory alive, is
+fixed in ``traj_transforms.flatten_to_frames``). Two arenas keep the free space where the next allocation finds
+it; on the quick start's data the pipeline alone grew 0.25 instead of 1.2 MB a batch and held 3.2 instead of
+4.3 GB after 800 batches, at the same speed (docs/benchmarks.md, "Host memory of the data pipeline").
 
 :func:`cap_malloc_arenas` is called by :mod:`prismatic.vla.datasets.rlds.tf_setup` before TensorFlow is imported,
 so every process that runs the pipeline gets the cap before its threads start. Setting ``MALLOC_ARENA_MAX`` in the

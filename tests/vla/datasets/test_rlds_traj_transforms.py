@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import ctypes
+import gc
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -74,6 +79,33 @@ def test_flatten_to_frames_yields_every_frame_once() -> None:
     flat = traj_transforms.flatten_to_frames(trajs, cycle_length=2)
     frames = [float(f["action"][0]) for f in flat.as_numpy_iterator()]
     assert sorted(frames) == list(range(12)) and frames != list(range(12))  # interleaved across trajectories
+
+
+def _rss_mib() -> float:
+    ctypes.CDLL(None).malloc_trim(0)  # hand freed heap pages back, so that RSS counts what is still referenced
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists() or sys.platform != "linux", reason="reads Linux's RSS")
+def test_flatten_to_frames_does_not_keep_whole_trajectories_alive() -> None:
+    # 32 trajectories of 40 frames, each frame a 100 kB encoded "image": 122 MiB in all. Holding one frame of each
+    # (as a shuffle buffer does) must hold those 32 frames (3 MiB), not their 32 trajectories.
+    n, t, size = 32, 40, 100_000
+
+    def trajectories():
+        rng = np.random.default_rng(0)
+        for _ in range(n):
+            yield {"image": [rng.bytes(size) for _ in range(t)], "action": rng.random((t, 7), dtype=np.float32)}
+
+    spec = {"image": tf.TensorSpec([t], tf.string), "action": tf.TensorSpec([t, 7], tf.float32)}
+    frames = traj_transforms.flatten_to_frames(tf.data.Dataset.from_generator(trajectories, output_signature=spec))
+    before = _rss_mib()
+    kept = [f for i, f in enumerate(frames) if i % t == 0]
+    gc.collect()
+    grown = _rss_mib() - before
+    assert len(kept) == n and all(len(f["image"].numpy()) == size for f in kept)
+    assert grown < n * t * size / 2**20 / 4, f"holding {n} frames grew RSS by {grown:.0f} MiB: frames pin trajectories"
 
 
 def test_decode_resize_and_padding() -> None:

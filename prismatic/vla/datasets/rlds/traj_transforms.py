@@ -84,15 +84,26 @@ def chunk_act_obs(traj: Trajectory, window_size: int = 1, future_action_window_s
     return out
 
 
+def _frames_of(traj: Trajectory) -> tf.data.Dataset:
+    # ``unbatch`` moves or copies each frame into tensors of its own; ``from_tensor_slices`` would hand out views
+    # into the trajectory's tensors (same order, same frames, measured free of extra cost).
+    return tf.data.Dataset.from_tensors(traj).unbatch()
+
+
 def flatten_to_frames(
     trajectories: tf.data.Dataset, cycle_length: int = 1, num_parallel_calls: int = 1
 ) -> tf.data.Dataset:
     """Trajectories -> frames, interleaving ``cycle_length`` trajectories at a time.
 
+    Every frame owns its tensors. A slice (``from_tensor_slices``) shares its parent's buffer, so each frame waiting
+    in the shuffle buffer would keep its whole trajectory alive, every encoded image of it: on the quick start's
+    data the pipeline alone grew by 0.4-0.8 GB at each epoch (docs/benchmarks.md, "Host memory of the data
+    pipeline").
+
     The order depends on ``cycle_length`` only; ``num_parallel_calls`` changes the speed, not the order.
     """
     return trajectories.interleave(
-        graph_fn(tf.data.Dataset.from_tensor_slices),
+        graph_fn(_frames_of),
         cycle_length=max(1, cycle_length),
         block_length=1,
         num_parallel_calls=max(1, min(num_parallel_calls, cycle_length)),
