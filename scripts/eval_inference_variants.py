@@ -28,6 +28,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--tasks", default=DEFAULT_TASKS)
     parser.add_argument("--episodes", type=int, default=20, help="held-out goals per task")
     parser.add_argument("--execute-steps", type=int, default=None, help="actions of each chunk executed open-loop")
+    parser.add_argument("--ensemble", action="store_true",
+                        help="execute at each step the mean of the overlapping chunks' predictions for it")
     parser.add_argument("--center-crop", action="store_true",
                         help="for a checkpoint trained with image augmentation (quickstart.py --image-aug)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
@@ -40,8 +42,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ensure_headless_gl()
     rows = evaluate_inference_variants(args.checkpoint, [v for v in args.variants.split(",") if v],
                                        [t for t in args.tasks.split(",") if t], args.episodes, args.seed,
-                                       execute_steps=args.execute_steps, center_crop=args.center_crop,
-                                       json_path=args.json)
+                                       execute_steps=args.execute_steps, ensemble=args.ensemble,
+                                       center_crop=args.center_crop, json_path=args.json)
     print(format_variants_table(rows))
     return rows
 

@@ -126,30 +126,67 @@ def _error_text(response: requests.Response) -> str:
     return str(body)[:500]
 
 
+class ChunkBuffer:
+    """The actions a chunked policy's answers leave to execute, one step at a time.
+
+    Each chunk's first ``execute_steps`` actions (default: all) are executed open-loop; then :attr:`needs_query`
+    says to push the policy's next chunk. With ``ensemble=True`` the action executed at a step is the mean of the
+    predictions for that step of every chunk pushed so far that covers it (ACT's temporal ensembling with equal
+    weights, at the query rate the policy already has): with 8-step chunks executing 4, the current chunk's and the
+    one before's. A ``(action_dim,)`` answer is a chunk of one.
+    """
+
+    def __init__(self, execute_steps: int | None = None, ensemble: bool = False) -> None:
+        if execute_steps is not None and execute_steps < 1:
+            raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
+        self.execute_steps, self.ensemble = execute_steps, ensemble
+        self.reset()
+
+    @property
+    def needs_query(self) -> bool:
+        return self._left == 0
+
+    def push(self, chunk: Any) -> None:
+        """The policy's answer at the current step: ``[K, D]`` (or ``(D,)``)."""
+        chunk = np.asarray(chunk)
+        chunk = chunk[None] if chunk.ndim == 1 else chunk
+        if self.execute_steps is not None and self.execute_steps > len(chunk):
+            raise ValueError(f"execute_steps={self.execute_steps} exceeds the policy's chunk of {len(chunk)}")
+        kept = [(t, c) for t, c in self._chunks if t + len(c) > self._step] if self.ensemble else []
+        self._chunks = kept + [(self._step, chunk)]
+        self._left = self.execute_steps or len(chunk)
+
+    def pop(self) -> np.ndarray:
+        """The action for the current step; the step then advances."""
+        if self._left == 0:
+            raise RuntimeError("no action left in the chunk: push the policy's next answer first")
+        predictions = [c[self._step - t] for t, c in self._chunks if t <= self._step < t + len(c)]
+        self._step, self._left = self._step + 1, self._left - 1
+        return predictions[0] if len(predictions) == 1 else np.mean(predictions, axis=0)
+
+    def reset(self) -> None:
+        """Forget every chunk (a new episode, or a replanning event)."""
+        self._chunks: list[tuple[int, np.ndarray]] = []
+        self._step = self._left = 0
+
+
 class OpenLoopChunks:
-    """Steps through a chunked policy's answers: the first ``execute_steps`` actions of each chunk are executed
-    open-loop, then the policy is queried again (a ``(action_dim,)`` answer is a chunk of one).
+    """Steps through a chunked policy's answers, querying it when the current chunk's ``execute_steps`` actions are
+    spent (see :class:`ChunkBuffer`, which holds them; ``ensemble`` averages overlapping chunks).
 
         stepper = OpenLoopChunks(lambda: client.act(camera.read(), "pick up the cup"), execute_steps=4)
         while running: robot.apply(stepper.next_action())
     """
 
-    def __init__(self, query: Any, execute_steps: int | None = None) -> None:
-        if execute_steps is not None and execute_steps < 1:
-            raise ValueError(f"execute_steps must be >= 1, got {execute_steps}")
-        self.query, self.execute_steps = query, execute_steps
-        self._pending: list[np.ndarray] = []
+    def __init__(self, query: Any, execute_steps: int | None = None, ensemble: bool = False) -> None:
+        self.query, self.buffer = query, ChunkBuffer(execute_steps, ensemble)
 
     def next_action(self) -> np.ndarray:
-        if not self._pending:
-            chunk = np.asarray(self.query(), dtype=np.float64)
-            chunk = chunk[None] if chunk.ndim == 1 else chunk
-            if self.execute_steps is not None and self.execute_steps > len(chunk):
-                raise ValueError(f"execute_steps={self.execute_steps} exceeds the policy's chunk of {len(chunk)}")
-            self._pending = list(chunk[: self.execute_steps or len(chunk)])
-        return self._pending.pop(0)
+        if self.buffer.needs_query:
+            self.buffer.push(np.asarray(self.query(), dtype=np.float64))
+        return self.buffer.pop()
 
     def reset(self) -> None:
         """Drop what is left of the current chunk (a new episode, or a replanning event)."""
-        self._pending = []
+        self.buffer.reset()
 

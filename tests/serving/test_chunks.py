@@ -10,7 +10,7 @@ import torch
 
 from prismatic.conf.models import ModelConfig
 from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
-from prismatic.serving.client import OpenLoopChunks
+from prismatic.serving.client import ChunkBuffer, OpenLoopChunks
 from prismatic.serving.policy import Policy
 from tiny_models import TINY_MODEL, random_image, tiny_norm_stats
 
@@ -61,15 +61,35 @@ def test_open_loop_chunks_execute_n_steps_then_requery() -> None:
         OpenLoopChunks(query, execute_steps=5).next_action()
 
 
+def test_ensembled_chunks_execute_the_mean_of_overlapping_predictions() -> None:
+    # chunks of 4 executing 2: each step after the first two is predicted by this chunk and the one before
+    answers = [np.arange(4.0)[:, None] + 10 * q for q in range(4)]  # query q predicts 10q + 0, 1, 2, 3
+    stepper = OpenLoopChunks(iter(answers).__next__, execute_steps=2, ensemble=True)
+    got = [float(stepper.next_action()[0]) for _ in range(6)]
+    # steps 0-1: query 0 alone; steps 2-3: mean of query 0's 2, 3 and query 1's 10, 11; steps 4-5: 12/13 with 20/21
+    assert got == [0.0, 1.0, 6.0, 7.0, 16.0, 17.0]
+    plain = OpenLoopChunks(iter(answers).__next__, execute_steps=2)
+    assert [float(plain.next_action()[0]) for _ in range(6)] == [0.0, 1.0, 10.0, 11.0, 20.0, 21.0]
+    stepper.reset()  # a new episode forgets the old chunks
+    assert float(stepper.next_action()[0]) == 30.0
+    buffer = ChunkBuffer(execute_steps=3, ensemble=True)
+    with pytest.raises(RuntimeError, match="push the policy's next answer"):
+        buffer.pop()
+    buffer.push(np.ones((3, 2)))
+    assert not buffer.needs_query and [buffer.pop().tolist() for _ in range(3)] == [[1, 1]] * 3 and buffer.needs_query
+
+
 class CountingChunkPolicy:
     """Answers ``[B, K, 4]`` chunks and counts queries."""
 
-    def __init__(self, chunk: int) -> None:
-        self.chunk, self.queries = chunk, 0
+    def __init__(self, chunk: int, first: float = 0.0, rest: float = 0.0) -> None:
+        self.chunk, self.queries, self.first, self.rest = chunk, 0, first, rest
 
     def act_batch(self, images, instructions):
         self.queries += len(images)
-        return np.zeros((len(images), self.chunk, 4), dtype=np.float32)
+        actions = np.zeros((len(images), self.chunk, 4), dtype=np.float32)
+        actions[:, : self.chunk // 2, 0], actions[:, self.chunk // 2:, 0] = self.first, self.rest  # x moves
+        return actions
 
 
 def test_the_harness_executes_chunks_open_loop() -> None:
@@ -81,3 +101,19 @@ def test_the_harness_executes_chunks_open_loop() -> None:
                        progress=False, execute_steps=3)
     assert results["tasks"]["drawer-open-v3"]["mean_episode_length"] == steps
     assert policy.queries == steps // 3
+
+
+def test_the_harness_ensembles_overlapping_chunks() -> None:
+    from prismatic.eval.metaworld.evaluate import evaluate
+
+    def run(ensemble: bool) -> tuple[float, int]:
+        # each chunk moves +x in its first half and -x in its second: executed plainly the arm keeps moving, averaged
+        # with the previous chunk's second half it stands still after the first half-chunk
+        policy = CountingChunkPolicy(chunk=4, first=1.0, rest=-1.0)
+        result = evaluate(policy, ["reach-v3"], episodes_per_task=1, max_steps=12, n_parallel_envs=1, progress=False,
+                          execute_steps=2, ensemble=ensemble)
+        return result["tasks"]["reach-v3"]["per_episode"][0]["return"], policy.queries
+
+    (plain, plain_queries), (averaged, averaged_queries) = run(False), run(True)
+    assert plain_queries == averaged_queries == 6  # the same query rate
+    assert plain != averaged

@@ -37,6 +37,7 @@ import numpy as np
 from PIL import Image
 
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA, MetaWorldEnv, instruction_for, to_env_action
+from prismatic.serving.client import ChunkBuffer
 from prismatic.util.progress import progress_bar
 
 GIF_FRAME_MS = 40
@@ -64,8 +65,8 @@ class _Episode:
     frames: Optional[list[np.ndarray]]
     length: int = 0
     rewards: list[float] = field(default_factory=list)
-    #: actions of the last chunk still to execute open-loop
-    pending: deque = field(default_factory=deque)
+    #: the policy's chunks, holding the actions still to execute open-loop
+    chunks: ChunkBuffer = field(default_factory=ChunkBuffer)
 
 
 def _act(policy: BatchPolicy, observations: list[dict[str, np.ndarray]], instructions: list[str]) -> np.ndarray:
@@ -121,6 +122,7 @@ def evaluate(
     results_path: Optional[str | os.PathLike] = None,
     progress: bool = True,
     execute_steps: Optional[int] = None,
+    ensemble: bool = False,
 ) -> dict[str, Any]:
     """Run ``episodes_per_task`` held-out-goal episodes of each task; return (and optionally save) the results.
 
@@ -136,7 +138,8 @@ def evaluate(
 
     ``stderr`` is the binomial standard error of a task's rate; the mean's is ``sqrt(sum stderr^2) / #tasks``.
     A policy that answers chunks ``[B, K, 4]`` has the first ``execute_steps`` (default: all ``K``) actions of each
-    chunk executed open-loop before the episode queries it again. For a policy that sees the wrist camera
+    chunk executed open-loop before the episode queries it again; ``ensemble`` executes at each step the mean of the
+    predictions for it of the chunks that cover it (:class:`~prismatic.serving.client.ChunkBuffer`). For a policy that sees the wrist camera
     (``needs_wrist``), the envs render it too and the videos show it to the right of the primary view.
     """
     tasks = list(tasks)
@@ -170,7 +173,8 @@ def evaluate(
             limits[task] = env.max_steps
         obs = env.reset(goal_index=index)
         record = video_dir is not None and min(saved[task].values()) < videos_per_task
-        running[slot] = _Episode(task, index, obs, [_video_frame(obs)] if record else None)
+        running[slot] = _Episode(task, index, obs, [_video_frame(obs)] if record else None,
+                                 chunks=ChunkBuffer(execute_steps, ensemble))
 
     def finish(episode: _Episode, success: bool) -> None:
         outcomes[episode.task].append(
@@ -191,21 +195,20 @@ def evaluate(
             start_next(slot)
         while any(e is not None for e in running):
             live = [s for s, e in enumerate(running) if e is not None]
-            ask = [s for s in live if not running[s].pending]
+            ask = [s for s in live if running[s].chunks.needs_query]
             if ask:
                 chunks = _act(policy, [running[s].obs for s in ask], [instructions[running[s].task] for s in ask])
                 for slot, chunk in zip(ask, chunks):
-                    running[slot].pending.extend(chunk[: execute_steps or len(chunk)])
+                    running[slot].chunks.push(chunk)
             for slot in live:
                 episode = running[slot]
-                action = episode.pending.popleft()
+                action = episode.chunks.pop()
                 obs, reward, terminated, truncated, info = envs[slot].step(to_env_action(action))
                 episode.obs, episode.length = obs, episode.length + 1
                 episode.rewards.append(reward)
                 if episode.frames is not None:
                     episode.frames.append(_video_frame(obs))
                 if terminated or truncated:
-                    episode.pending.clear()
                     finish(episode, bool(info["success"]))
                     start_next(slot)
     finally:

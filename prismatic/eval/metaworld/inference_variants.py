@@ -20,6 +20,7 @@ from prismatic.bench.stages import Variant
 
 def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str], tasks: Sequence[str],
                                 episodes_per_task: int, seed: int, *, execute_steps: Optional[int] = None,
+                                ensemble: bool = False,
                                 max_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
                                 center_crop: bool = False, json_path: Optional[str | Path] = None,
                                 log: Callable[[str], Any] = print) -> list[dict[str, Any]]:
@@ -28,7 +29,7 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
     the arm alike), ``eval_seconds`` (the closed-loop episodes) and ``warmup_seconds`` (a compiled variant compiles
     here). With ``json_path`` the rows so far are written there after every variant, so a run stopped during a
     long compiled variant keeps the finished ones. ``center_crop`` for a checkpoint trained with image augmentation
-    (the quick start's ``--image-aug``)."""
+    (the quick start's ``--image-aug``); ``ensemble`` averages overlapping chunks (``ChunkBuffer``)."""
     from prismatic.eval.metaworld.evaluate import evaluate
     from prismatic.eval.policies import InProcessPolicy
     from prismatic.models.checkpoint import load_checkpoint
@@ -44,7 +45,7 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
         warmup = policy.warmup()  # in this thread, like every prediction of the evaluation
         start = time.perf_counter()
         result = evaluate(policy, tasks, episodes_per_task, max_steps, seed=seed, progress=False,
-                          execute_steps=execute_steps)
+                          execute_steps=execute_steps, ensemble=ensemble)
         eval_seconds = time.perf_counter() - start
         rows.append({"variant": variant.name, "mean_success_rate": result["mean_success_rate"],
                      "mean_success_stderr": result["mean_success_stderr"],
