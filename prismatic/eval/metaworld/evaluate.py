@@ -139,8 +139,9 @@ def evaluate(
     ``stderr`` is the binomial standard error of a task's rate; the mean's is ``sqrt(sum stderr^2) / #tasks``.
     A policy that answers chunks ``[B, K, 4]`` has the first ``execute_steps`` (default: all ``K``) actions of each
     chunk executed open-loop before the episode queries it again; ``ensemble`` executes at each step the mean of the
-    predictions for it of the chunks that cover it (:class:`~prismatic.serving.client.ChunkBuffer`). For a policy that sees the wrist camera
-    (``needs_wrist``), the envs render it too and the videos show it to the right of the primary view.
+    predictions for it of the chunks that cover it (:class:`~prismatic.serving.client.ChunkBuffer`). For a policy
+    that sees the wrist camera (``needs_wrist``), the envs render it too and the videos show it to the right of the
+    primary view.
     """
     tasks = list(tasks)
     wrist = _needs(policy, "wrist")
