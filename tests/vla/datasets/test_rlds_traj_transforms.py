@@ -87,7 +87,8 @@ def _rss_mib() -> float:
         return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
 
 
-@pytest.mark.skipif(not Path("/proc/self/status").exists() or sys.platform != "linux", reason="reads Linux's RSS")
+@pytest.mark.skipif(sys.platform != "linux" or not Path("/proc/self/status").exists()
+                    or not hasattr(ctypes.CDLL(None), "malloc_trim"), reason="reads Linux's RSS after glibc's trim")
 def test_flatten_to_frames_does_not_keep_whole_trajectories_alive() -> None:
     # 32 trajectories of 40 frames, each frame a 100 kB encoded "image": 122 MiB in all. Holding one frame of each
     # (as a shuffle buffer does) must hold those 32 frames (3 MiB), not their 32 trajectories.
