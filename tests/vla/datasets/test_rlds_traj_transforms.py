@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from prismatic.bench.data import rss_mib
 from prismatic.vla.datasets.rlds import obs_transforms, traj_transforms
 from prismatic.vla.datasets.rlds.tf_setup import tf
 
@@ -83,8 +84,7 @@ def test_flatten_to_frames_yields_every_frame_once() -> None:
 
 def _rss_mib() -> float:
     ctypes.CDLL(None).malloc_trim(0)  # hand freed heap pages back, so that RSS counts what is still referenced
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
+    return rss_mib()
 
 
 @pytest.mark.skipif(sys.platform != "linux" or not Path("/proc/self/status").exists()
