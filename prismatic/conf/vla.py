@@ -71,6 +71,9 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     max_grad_norm: float = 1.0
     lr_schedule: str = "constant"
     warmup_steps: int = 0
+    #: keep an exponential moving average of the trained weights with this decay and export it instead of the last
+    #: weights (prismatic.training.ema; None: no average, as the paper trained)
+    ema_decay: float | None = None
 
     #: fsdp-full-shard | fsdp-shard-grad-op
     train_strategy: str = "fsdp-full-shard"

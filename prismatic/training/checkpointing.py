@@ -2,8 +2,9 @@
 
 One step directory holds
 
-- ``dcp/``: the model and optimizer through ``torch.distributed.checkpoint`` (DCP). Each rank writes and reads only
-  its own shards (``__{rank}_0.distcp``; rank 0 adds ``.metadata``). LoRA runs leave the frozen base out.
+- ``dcp/``: the model and optimizer through ``torch.distributed.checkpoint`` (DCP), and the weights' moving average
+  when the run keeps one (``ema.*``, prismatic.training.ema). Each rank writes and reads only its own shards
+  (``__{rank}_0.distcp``; rank 0 adds ``.metadata``). LoRA runs leave the frozen base out.
 - ``rank-XXXXX.json`` and ``rank-XXXXX.pt``: what differs per rank: the position of its data stream and the
   Python / NumPy RNG (JSON), the torch CPU RNG and the RNG of its own accelerator (tensors only, so they load with
   ``weights_only=True``: no pickle from a run directory is ever executed).
@@ -162,13 +163,18 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def model_optimizer_state(model: nn.Module, optimizer: torch.optim.Optimizer | None,
-                          trainable_only: bool) -> dict[str, Any]:
-    """This rank's shards of the model (without frozen parameters when ``trainable_only``) and optimizer."""
+def model_optimizer_state(model: nn.Module, optimizer: torch.optim.Optimizer | None, trainable_only: bool,
+                          extra: dict[str, dict[str, torch.Tensor]] | None = None) -> dict[str, Any]:
+    """This rank's shards of the model (without frozen parameters when ``trainable_only``) and optimizer, and of
+    ``extra`` tensors (the EMA's shadows), which DCP saves as they are and loads into in place."""
     options = StateDictOptions(ignore_frozen_params=trainable_only)
     state: dict[str, Any] = {"model": get_model_state_dict(model, options=options)}
     if optimizer is not None:
         state["optim"] = get_optimizer_state_dict(model, optimizer, options=options)
+    for key, tensors in (extra or {}).items():
+        if key in state:
+            raise ValueError(f"extra checkpoint state may not be named {key!r}")
+        state[key] = tensors
     return state
 
 
@@ -197,7 +203,8 @@ class CheckpointManager:
         barrier()
 
     def save(self, step: int, model: nn.Module, optimizer: torch.optim.Optimizer, trainer_state: dict[str, Any],
-             rank_state: dict[str, Any], device: torch.device | None = None, trainable_only: bool = False) -> Path:
+             rank_state: dict[str, Any], device: torch.device | None = None, trainable_only: bool = False,
+             extra: dict[str, dict[str, torch.Tensor]] | None = None) -> Path:
         """Write one checkpoint (collective: every rank calls it) and prune to the last ``keep_last``."""
         final = self.dir / f"step-{step:07d}"
         tmp = self.dir / f".{final.name}.tmp"
@@ -205,7 +212,7 @@ class CheckpointManager:
             shutil.rmtree(tmp, ignore_errors=True)
             tmp.mkdir(parents=True)
         barrier()
-        dcp.save(model_optimizer_state(model, optimizer, trainable_only), checkpoint_id=str(tmp / "dcp"))
+        dcp.save(model_optimizer_state(model, optimizer, trainable_only, extra), checkpoint_id=str(tmp / "dcp"))
         me = rank()
         rng_json, rng_tensors = rng_state(device)
         (tmp / f"rank-{me:05d}.json").write_text(json.dumps({"rank": me, **rank_state, "rng": rng_json}))
@@ -251,14 +258,15 @@ class CheckpointManager:
 
     @staticmethod
     def load(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer | None,
-             device: torch.device | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Load this rank's shards into ``model`` / ``optimizer`` and restore its RNG (collective).
+             device: torch.device | None = None, extra: dict[str, dict[str, torch.Tensor]] | None = None
+             ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Load this rank's shards into ``model`` / ``optimizer`` / ``extra`` and restore its RNG (collective).
 
         Returns ``(trainer_state, rank_state)``; the caller restores the scheduler and the data stream from them.
         """
         trainer_state = CheckpointManager.check_world_size(path, world_size())
         trainable_only = trainer_state["trainable_only"]
-        state = model_optimizer_state(model, optimizer, trainable_only)
+        state = model_optimizer_state(model, optimizer, trainable_only, extra)
         safe_load(state, path / "dcp")
         set_model_state_dict(model, state["model"], options=StateDictOptions(strict=not trainable_only,
                                                                              ignore_frozen_params=trainable_only))

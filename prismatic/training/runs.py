@@ -14,7 +14,8 @@ from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_
 from prismatic.conf.vla import VLAConfig
 from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
 from prismatic.models.materialize import build_vla
-from prismatic.training.checkpointing import CheckpointManager, safe_load
+from prismatic.training.checkpointing import CheckpointManager, SafeReader, safe_load
+from prismatic.training.ema import EMA_KEY
 from prismatic.training.model_init import (
     vla_fields,
     parse_dtype,
@@ -53,11 +54,26 @@ def check_resume_compatible(run_dir: Path, cfg: Any) -> None:
                          f"start a new --run_id or restore these values")
 
 
+#: which weights a run's export holds: its moving average when it kept one (else the last), or the last weights
+EXPORT_WEIGHTS = ("auto", "ema", "last")
+
+
+def averaged_names(checkpoint: Path) -> set[str]:
+    """Names of the parameters whose moving average ``checkpoint`` holds (empty for a run without one)."""
+    keys = SafeReader(str(checkpoint / "dcp")).read_metadata().state_dict_metadata
+    prefix = EMA_KEY + "."
+    return {k[len(prefix):] for k in keys if k.startswith(prefix)}
+
+
 def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, overwrite: bool = False,
-               dtype: str = "bf16") -> Path:
+               dtype: str = "bf16", weights: str = "auto") -> Path:
     """The latest (or given) sharded checkpoint of ``run_dir`` as a released-layout directory in ``dtype``, LoRA
-    merged. Holds one copy of the model: a skeleton allocated in ``dtype`` that DCP fills in place (with the
-    starting checkpoint's frozen base under it when the run saved only its adapters)."""
+    merged, with the run's moving average of the weights in place of the last ones when it kept one (``weights``:
+    auto | ema | last). Holds one copy of the model: a skeleton allocated in ``dtype`` that DCP fills in place
+    (with the starting checkpoint's frozen base under it when the run saved only its adapters), then the average
+    over the parameters it covers."""
+    if weights not in EXPORT_WEIGHTS:
+        raise ValueError(f"unknown export weights {weights!r}; choose one of {EXPORT_WEIGHTS}")
     saved = json.loads((run_dir / RUN_CONFIG).read_text())
     vla = VLAConfig.named(saved["vla"]["vla_id"])
     vla = dataclasses.replace(vla, **{k: v for k, v in saved["vla"].items() if k != "vla_id"})
@@ -78,11 +94,25 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
         model.to_empty(device="cpu")
         reset_nonpersistent_buffers(model, torch.device("cpu"))
     options = StateDictOptions(ignore_frozen_params=state["trainable_only"])
-    weights = {"model": get_model_state_dict(model, options=options)}
-    safe_load(weights, checkpoint / "dcp", no_dist=True)  # this process alone, even inside a group
-    set_model_state_dict(model, weights["model"], options=StateDictOptions(strict=not state["trainable_only"],
+    loaded = {"model": get_model_state_dict(model, options=options)}
+    safe_load(loaded, checkpoint / "dcp", no_dist=True)  # this process alone, even inside a group
+    set_model_state_dict(model, loaded["model"], options=StateDictOptions(strict=not state["trainable_only"],
                                                                            ignore_frozen_params=state["trainable_only"]))
-    del weights
+    del loaded
+    averaged = averaged_names(checkpoint) if weights != "last" else set()
+    if weights == "ema" and not averaged:
+        raise ValueError(f"{checkpoint} holds no moving average of the weights (the run had no --vla.ema_decay); "
+                         f"export its last weights with weights='last' (scripts/export_hf.py --weights last)")
+    if averaged:
+        params = dict(model.named_parameters())
+        missing = sorted(averaged - set(params))
+        if missing:
+            raise ValueError(f"{checkpoint}'s moving average names parameters this model lacks ({missing[:3]}...); "
+                             f"export with the version of the code that trained it, or with --weights last")
+        # loaded into the parameters themselves, so tied weights get the average once, through their one storage
+        safe_load({EMA_KEY: {n: params[n].data for n in averaged}}, checkpoint / "dcp", no_dist=True)
+        _log.info("exported the moving average (decay %s) of %d parameter tensors", state.get("ema_decay"),
+                  len(averaged))
     if vla.stage == "lora":
         model = model.merge_and_unload()
     model = model.to(out_dtype)

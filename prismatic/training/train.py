@@ -2,7 +2,7 @@
 
 The command line is ``vla_scripts/train.py`` (``torchrun --nproc_per_node N vla_scripts/train.py --vla.type ...``);
 this module is the run from top to bottom: start-up (model shards, data stream), the loop (accumulate, clip, step,
-log, save) and the end (export).
+average the weights if asked, log, save) and the end (export: the average when there is one).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from prismatic.models.action_heads import PARALLEL_HEADS
 from prismatic.training import distributed
 from prismatic.training.checkpointing import CheckpointManager
 from prismatic.training.distributed import DistributedContext
+from prismatic.training.ema import EMA_KEY, WeightEMA
 from prismatic.training.fsdp import FSDPStrategy
 from prismatic.training.metrics import ActionMetrics, MetricsLogger
 from prismatic.training.model_init import build_quantized_model, build_sharded_model
@@ -205,11 +206,13 @@ def train(cfg: TrainConfig) -> Path:
     max_steps = vla.max_steps if vla.max_steps is not None else vla.epochs * steps_per_epoch
     scheduler = build_scheduler(optimizer, vla.lr_schedule, vla.warmup_steps, max_steps)
     metrics = ActionMetrics(list(dataset.dataset_statistics), vla_model.action_tokenizer, ctx.device, vla.action_chunk)
+    ema = WeightEMA(model, vla.ema_decay) if vla.ema_decay is not None else None
+    extra_state = {EMA_KEY: ema.state_dict()} if ema is not None else None
 
     step = 0
     if cfg.resume:
         ckpts.remove_partial()
-        trainer_state, rank_state = CheckpointManager.load(ckpts.latest(), model, optimizer, ctx.device)
+        trainer_state, rank_state = CheckpointManager.load(ckpts.latest(), model, optimizer, ctx.device, extra_state)
         scheduler.load_state_dict(trainer_state["scheduler"])
         dataset.load_state_dict(rank_state["data"])
         step = trainer_state["step"]
@@ -235,6 +238,8 @@ def train(cfg: TrainConfig) -> Path:
                                    ctx.world_size)
         scheduler.step()
         step += 1
+        if ema is not None:
+            ema.update(step)
 
         row = metrics.reduce()  # one collective, one host sync
         step_time = time.perf_counter() - t0
@@ -248,8 +253,9 @@ def train(cfg: TrainConfig) -> Path:
         reached = (vla.target_action_accuracy is not None and len(recent_accuracy) == recent_accuracy.maxlen
                    and sum(recent_accuracy) / len(recent_accuracy) >= vla.target_action_accuracy)
         if step % cfg.save_interval == 0 or step == max_steps or reached:
-            ckpts.save(step, model, optimizer, {"scheduler": scheduler.state_dict(), "stage": vla.stage},
-                       {"data": dataset.state_dict()}, ctx.device, trainable_only=adapters_only)
+            ckpts.save(step, model, optimizer,
+                       {"scheduler": scheduler.state_dict(), "stage": vla.stage, "ema_decay": vla.ema_decay},
+                       {"data": dataset.state_dict()}, ctx.device, trainable_only=adapters_only, extra=extra_state)
         if reached:
             if ctx.is_main:
                 _log.info("action accuracy %.3f >= %.3f at step %d: stopping", recent_accuracy[-1],

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from checkpoint_files import load_dcp
 from repo_scripts import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -116,25 +117,6 @@ def test_each_rank_writes_only_its_shards(straight, tmp_path) -> None:
     # Each rank's data position is its own.
     states = [json.loads((step / f"rank-0000{r}.json").read_text())["data"] for r in (0, 1)]
     assert [s["rank"] for s in states] == [0, 1] and states[0]["samples_yielded"] == STEPS * 8
-
-
-def load_dcp(step: Path) -> dict[str, torch.Tensor]:
-    from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
-
-    out = step.parent.parent / f"{step.name}.pt"
-    if not out.exists():
-        dcp_to_torch_save(step / "dcp", out)
-    flat: dict[str, torch.Tensor] = {}
-
-    def walk(prefix: str, value) -> None:
-        if isinstance(value, dict):
-            for k, v in value.items():
-                walk(f"{prefix}.{k}" if prefix else str(k), v)
-        elif isinstance(value, torch.Tensor):
-            flat[prefix] = value
-
-    walk("", torch.load(out, weights_only=True))
-    return flat
 
 
 def test_six_steps_then_resume_to_twelve_equals_twelve_straight(straight, mix) -> None:
@@ -266,3 +248,31 @@ def test_tokens_parallel_with_two_views_and_the_state_resumes_exactly_on_two_ran
     action = model.predict_action(**processor(vla_prompt("pick"), views), proprio=np.zeros(8),
                                   unnorm_key="bridge_orig")
     assert action.shape == (2, 7) and np.isfinite(action).all()
+
+
+@pytest.mark.slow
+def test_the_weights_average_is_sharded_resumes_exactly_and_is_exported_on_two_ranks(mix) -> None:
+    """--vla.ema_decay on the mixture with accumulation 2: each rank averages its own shards, 3 steps + resume ==
+    6 straight for the average too, and the run's export holds the average."""
+    from prismatic.models.checkpoint import load_checkpoint
+
+    data, root = mix
+    ema = ["--vla.ema_decay", "0.9", "--dataset_modules", f"[{root / 'killer.py'}]"]
+    ok(torchrun(data, root / "runs", "ema-straight", "--vla.max_steps", "6", *ema))
+    ok(torchrun(data, root / "runs", "ema-resumed", "--vla.max_steps", "3", *ema))
+    ok(torchrun(data, root / "runs", "ema-resumed", "--vla.max_steps", "6", "--resume", "true", *ema))
+    a, b = metrics(root / "runs" / "ema-straight"), metrics(root / "runs" / "ema-resumed")
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
+    step = f"checkpoints/step-{6:07d}"
+    straight, resumed = load_dcp(root / "runs" / "ema-straight" / step), load_dcp(root / "runs" / "ema-resumed" / step)
+    averaged = [k for k in straight if k.startswith("ema.")]
+    assert len(averaged) > 50 and set(averaged) == {k for k in resumed if k.startswith("ema.")}
+    for k in averaged:
+        torch.testing.assert_close(resumed[k], straight[k], rtol=0, atol=1e-6)
+    assert sum(not torch.equal(straight[k], straight["model." + k[4:]]) for k in averaged) > 0.9 * len(averaged)
+    sizes = [p.stat().st_size for p in sorted((root / "runs" / "ema-straight" / step / "dcp").glob("__*_0.distcp"))]
+    assert len(sizes) == 2 and 0.35 < sizes[0] / sum(sizes) < 0.65  # the average is split with the rest
+    model, _ = load_checkpoint(root / "runs" / "ema-straight" / "hf")
+    params = dict(model.named_parameters())
+    for k in averaged:
+        assert torch.equal(params[k[4:]], straight[k].bfloat16()), k
