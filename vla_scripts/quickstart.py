@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
-from prismatic.eval.metaworld.variants import QUICKSTART_DEFAULT, Variant
+from prismatic.eval.metaworld.variants import EMA_DECAY, QUICKSTART_DEFAULT, Variant
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
@@ -88,12 +88,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="train with SPEC §5's image augmentation and evaluate on the centre crop")
     parser.add_argument("--lr-schedule", default="cosine", choices=["cosine", "constant"],
                         help="cosine: the recipe's warm-up and cosine decay; constant: the paper's constant rate")
+    parser.add_argument("--ema", action="store_true",
+                        help="keep a moving average of the weights in training (--vla.ema_decay "
+                             f"{EMA_DECAY}) and evaluate it")
     args = parser.parse_args(argv)
     if args.execute_steps is None and args.action_chunk == default.chunk:
         args.execute_steps = default.execute_steps
     try:
         args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
-                               args.lr_schedule, args.image_aug)
+                               args.lr_schedule, args.image_aug, args.ema)
     except ValueError as e:
         parser.error(str(e))
     if args.quick:

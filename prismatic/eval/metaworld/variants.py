@@ -10,8 +10,9 @@ each other:
   the third-person camera only), else ``metaworld-<head>-k<K>``, then ``-wrist`` / ``-proprio`` for the inputs
   (``metaworld-l1-k8-wrist-proprio``), then ``-aug`` for training with SPEC §5's image augmentation (evaluated on
   the centre crop), then ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine
-  decay. ``execute_steps`` is an evaluation setting, so it is not in the run name:
-  variants that differ only there share one trained model;
+  decay, then ``-ema`` for a run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is
+  evaluated on it. ``execute_steps`` is an evaluation setting, so it is not in the run name: variants that differ
+  only there share one trained model;
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
   first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
 
@@ -32,9 +33,13 @@ PREFIX = "metaworld"
 #: Learning-rate schedules a variant may train with: the recipe's (``tiny+mx-metaworld``: 100 warm-up steps, cosine
 #: decay to 0) and, after the same warm-up, the paper's constant rate, named ``-constant-lr``.
 SCHEDULES = {"cosine": None, "constant": "constant"}
+#: The decay of a ``-ema`` variant's moving average of the weights (prismatic.training.ema): a horizon of about
+#: 1,000 of the recipe's 2,500 steps, so the average spans the second half of the cosine decay rather than only its
+#: last, nearly still steps (written down with the validation rule in docs/results.md before any run).
+EMA_DECAY = 0.999
 
 _NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
-                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?P<constant>-constant-lr)?$")
+                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?P<constant>-constant-lr)?(?P<ema>-ema)?$")
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,8 @@ class Variant:
     """One quick-start configuration. ``execute_steps``: actions of each K-chunk executed open-loop before the
     policy is queried again (``None``: all K). ``lr_schedule``: ``cosine`` (the recipe's) or ``constant``.
     ``image_aug``: train with SPEC §5's augmentation (random 90 %-area crops, colour jitter) and evaluate on the
-    centre crop of the same area, as the release does for its augmented fine-tunes."""
+    centre crop of the same area, as the release does for its augmented fine-tunes. ``ema``: train keeping a
+    moving average of the weights (decay :data:`EMA_DECAY`) and evaluate the average."""
 
     head: str = "tokens"
     chunk: int = 1
@@ -51,6 +57,7 @@ class Variant:
     proprio: bool = False
     lr_schedule: str = "cosine"
     image_aug: bool = False
+    ema: bool = False
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -71,7 +78,8 @@ class Variant:
     @property
     def _inputs_part(self) -> str:
         return (("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
-                + ("-aug" if self.image_aug else "") + ("-constant-lr" if self.lr_schedule == "constant" else ""))
+                + ("-aug" if self.image_aug else "") + ("-constant-lr" if self.lr_schedule == "constant" else "")
+                + ("-ema" if self.ema else ""))
 
     @property
     def run_name(self) -> str:
@@ -100,7 +108,8 @@ class Variant:
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
         schedule = ", constant lr" if self.lr_schedule == "constant" else ""
         aug = ", image aug" if self.image_aug else ""
-        return f"{self.head} K={self.chunk}{execute}{aug}{schedule}"
+        ema = f", EMA {EMA_DECAY}" if self.ema else ""
+        return f"{self.head} K={self.chunk}{execute}{aug}{schedule}{ema}"
 
     @property
     def inputs_label(self) -> str:
@@ -115,6 +124,7 @@ class Variant:
                 "--execute-steps", str(self.execute_steps or self.chunk)]
         args += ["--wrist" if self.wrist else "--no-wrist", "--proprio" if self.proprio else "--no-proprio"]
         args += ["--image-aug"] if self.image_aug else []
+        args += ["--ema"] if self.ema else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
@@ -128,6 +138,8 @@ class Variant:
             args += ["--vla.image_aug", "true"]
         if SCHEDULES[self.lr_schedule]:
             args += ["--vla.lr_schedule", SCHEDULES[self.lr_schedule]]
+        if self.ema:
+            args += ["--vla.ema_decay", str(EMA_DECAY)]
         return args
 
     @classmethod
@@ -142,7 +154,7 @@ class Variant:
         return cls(head=match["head"] or "tokens", chunk=int(match["chunk"] or 1),
                    execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
                    proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine",
-                   image_aug=bool(match["aug"]))
+                   image_aug=bool(match["aug"]), ema=bool(match["ema"]))
 
 
 #: The quick start's default, chosen on validation seeds 100-102 by the rule docs/results.md wrote down before the

@@ -33,12 +33,17 @@ def test_names_and_flags() -> None:
     assert aug.quickstart_args()[-1] == "--image-aug" and aug.train_args()[-2:] == ["--vla.image_aug", "true"]
     assert "image_aug" not in " ".join(default.train_args()) and aug.head_label == "tokens K=1, image aug"
     assert Variant(wrist=True, image_aug=True, lr_schedule="constant").name == "metaworld-wrist-aug-constant-lr"
+    ema = Variant("l1", 8, 4, wrist=True, ema=True)
+    assert (ema.name, ema.run_name) == ("metaworld-l1-k8-x4-wrist-ema", "metaworld-l1-k8-wrist-ema")
+    assert ema.quickstart_args()[-1] == "--ema" and ema.train_args()[-2:] == ["--vla.ema_decay", "0.999"]
+    assert "ema" not in " ".join(default.train_args()) and ema.head_label == "l1 K=8, execute 4, EMA 0.999"
 
 
 @pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
                                      Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True),
                                      Variant(lr_schedule="constant"), Variant("l1", 8, 4, True, True, "constant"),
-                                     Variant(image_aug=True), Variant("l1", 8, 4, True, False, "constant", True)])
+                                     Variant(image_aug=True), Variant("l1", 8, 4, True, False, "constant", True),
+                                     Variant("l1", 8, 4, True, ema=True), Variant(image_aug=True, ema=True)])
 def test_names_read_back(variant: Variant) -> None:
     assert Variant.parse(variant.name) == variant
     assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
