@@ -36,7 +36,10 @@ Bytes per parameter, this design (``prismatic/training``):
   gradients are freed before the save; disk = model shards + AdamW shards (LoRA from a release: adapters only);
 - resume: the trainer runs the same start-up (rank 0 reads the starting weights again), then DCP reads each rank's
   shards in place; reading the optimizer state first creates it (AdamW moments) with zero gradients (transient);
-- export: one process builds the skeleton in bf16 and DCP fills it (LoRA: the bf16 release plus fp32 adapters).
+- export: one process builds the skeleton in bf16 and DCP fills it (LoRA: the bf16 release plus fp32 adapters);
+- a moving average of the weights (``--vla.ema_decay``, off by default and in the tables): one more fp32 copy of the
+  trainable parameters, sharded like them, + 4 T / W on each device and + 4 T in each checkpoint; the export reads
+  it into the same skeleton in place of the last weights (no second copy).
 
 The release's design, as issue 10 describes it (not run here): every rank loads the released checkpoint as fp32 on
 its CPU (``from_pretrained`` fp32, 4 N per rank, 8 ranks per node); the whole fp32 model moves to each GPU before
@@ -292,6 +295,11 @@ def checkpoint_bytes(a: Analysis, adapters_only: bool = False) -> float:
     return model + 8 * a.trainable + 4 * a.trainable_tensors
 
 
+def ema_bytes(a: Analysis) -> float:
+    """Bytes of a moving average of the weights, all ranks together: an fp32 shadow of every trainable parameter."""
+    return 4 * a.trainable
+
+
 def rank0_startup(a: Analysis, source: str) -> dict[str, float]:
     """Host bytes of rank 0's starting model, read in full (as the broadcast reads it): ``anon`` (allocated) and
     ``file`` (pages of the memory-mapped safetensors: a bf16 load keeps the frozen tensors as views of the file,
@@ -471,7 +479,9 @@ def report(model_id: str = MODEL_7B, world: int = 8, worlds: Sequence[int] = (1,
            f"Checkpoint on disk: this design {checkpoint_bytes(full) / GB:,.1f} GB in all ((12T+2F): model shards "
            f"+ AdamW), {checkpoint_bytes(full) / world / GB:,.1f} GB written and read by each rank; the release "
            f"(issue 10): {4 * full.base / GB:,.1f} GB model + {8 * full.base / GB:,.1f} GB AdamW, written by rank 0 "
-           f"and read by every rank.", "",
+           f"and read by every rank. A moving average of the weights (`--vla.ema_decay`) adds "
+           f"{ema_bytes(full) / world / GB:,.1f} GB per rank on the device (4T/W) and {ema_bytes(full) / GB:,.1f} GB "
+           f"to the checkpoint (4T).", "",
            f"### LoRA r={lora_rank} from the bf16 release, 1 GPU, batch {lora_batch} (`{LORA_VLA}`); GB", "",
            markdown(LORA_HEADER, lora_rows(lora, lora_batch, seq)), "",
            activation_line(lora, lora_batch, seq), "",

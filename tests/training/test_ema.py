@@ -119,12 +119,23 @@ def test_export_holds_the_average_unless_asked_for_the_last_weights(run, tmp_pat
         assert torch.equal(buf, dict(last.named_buffers())[name]), name
 
 
-def test_asking_for_an_average_a_run_did_not_keep_is_an_error(data, tmp_path) -> None:
+def dcp_bytes(step: Path) -> int:
+    return sum(p.stat().st_size for p in (step / "dcp").glob("*.distcp"))
+
+
+def test_a_run_without_an_average_exports_its_last_weights_and_refuses_to_export_one(run, data, tmp_path) -> None:
+    from prismatic.bench.memory import analyze, ema_bytes
+
     plain = cfg(data, tmp_path, "plain", 1)
-    run = train(dataclasses.replace(plain, vla=dataclasses.replace(plain.vla, ema_decay=None)))
-    assert averaged_names(step_dir(run, 1)) == set()
+    plain_run = train(dataclasses.replace(plain, vla=dataclasses.replace(plain.vla, ema_decay=None)))
+    assert averaged_names(step_dir(plain_run, 1)) == set()
+    # the average adds one fp32 copy of the trainable parameters to a checkpoint, as bench_memory.py counts it,
+    # plus DCP's serialization header of each tensor (about 1.5 kB here, nothing at the 7B's sizes)
+    added = dcp_bytes(step_dir(run, 1)) - dcp_bytes(step_dir(plain_run, 1))
+    headers = added - ema_bytes(analyze("tiny-dinosiglip+tiny-llama"))
+    assert 0 <= headers < 2048 * len(averaged_names(step_dir(run, 1))), added
     with pytest.raises(ValueError, match="holds no moving average.*--weights last"):
-        export_run(run, tmp_path / "out", weights="ema")
+        export_run(plain_run, tmp_path / "out", weights="ema")
     assert not (tmp_path / "out").exists()
-    export_run(run, tmp_path / "out")  # auto: the last weights
+    export_run(plain_run, tmp_path / "out")  # auto: the last weights
     assert (tmp_path / "out" / "config.json").is_file()
