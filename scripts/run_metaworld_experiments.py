@@ -15,6 +15,9 @@
     # as many button-press transitions as the others' (its demonstrations are shorter), likewise in its own folder
     python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist ...
         ... --seeds 100,101,102 --task-episodes button-press-topdown-v3=135 --jobs 3 --out mw_balanced
+    # the default with a moving average of its weights (quickstart.py --ema), on the three validation seeds
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist-ema ...
+        ... --seeds 100,101,102 --jobs 3 --out mw_ema
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
