@@ -20,21 +20,12 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Optional, Sequence, Union
 
+from prismatic.util.rss import rss_bytes
+
 
 def rss_mib(field: str = "VmRSS") -> float:
-    """Resident set size of this process in MiB (``/proc/self/status``; psutil elsewhere); ``field="VmHWM"``: its
-    peak so far."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith(f"{field}:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    import psutil
-
-    info = psutil.Process().memory_info()
-    return getattr(info, "peak_wset", info.rss) / (1 << 20) if field == "VmHWM" else info.rss / (1 << 20)
+    """Resident set size of this process in MiB; ``field="VmHWM"``: its peak so far."""
+    return rss_bytes(field) / (1 << 20)
 
 
 def write_format_twins(data_dir: str | Path, *, episodes: int = 16, steps: int = 20, size: Optional[int] = None,

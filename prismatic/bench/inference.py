@@ -28,6 +28,8 @@ from typing import Any, Callable, Optional
 
 import torch
 
+from prismatic.util.rss import rss_bytes
+
 TINY_MODEL = "tiny-dinosiglip+tiny-llama"
 UNQUANTIZED = ("fp32", "bf16", "fp16")
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -58,20 +60,6 @@ class Settings:
 
 
 # === Memory ===
-def rss_bytes(field_name: str = "VmRSS") -> int:
-    """``VmRSS`` (current) or ``VmHWM`` (peak) of this process from ``/proc/self/status``; psutil elsewhere."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith(field_name + ":"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    import psutil
-
-    return psutil.Process().memory_info().rss
-
-
 def reset_peak_memory(device: torch.device) -> None:
     """Start a new peak: CUDA's counter, or the kernel's RSS high-water mark (``clear_refs`` 5, Linux)."""
     if device.type == "cuda":
