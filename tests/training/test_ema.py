@@ -139,3 +139,28 @@ def test_a_run_without_an_average_exports_its_last_weights_and_refuses_to_export
     assert not (tmp_path / "out").exists()
     export_run(plain_run, tmp_path / "out")  # auto: the last weights
     assert (tmp_path / "out" / "config.json").is_file()
+
+
+def test_lora_averages_the_adapters_and_the_export_merges_the_average(data, tmp_path) -> None:
+    """Under LoRA only the adapters have an average; the merged export's weight is base + scale * B_ema A_ema."""
+    from prismatic.models.checkpoint import load_checkpoint
+
+    vla = dataclasses.replace(VLAConfig.named("tiny+lora-tiny-bridge"), max_steps=4, ema_decay=DECAY)
+    run = train(TrainConfig(vla=vla, data_root_dir=data, run_root_dir=tmp_path, run_id="lora", wandb=False,
+                            data_threads=1, save_interval=4, export_at_end=False))
+    names = averaged_names(step_dir(run, 4))
+    assert names and all("lora_" in n for n in names)
+    saved = load_dcp(step_dir(run, 4))
+    averaged, _ = load_checkpoint(export_run(run, tmp_path / "auto", dtype="fp32"), dtype=torch.float32)
+    last, _ = load_checkpoint(export_run(run, tmp_path / "last", dtype="fp32", weights="last"), dtype=torch.float32)
+    scale = min(vla.lora_rank, 16) / vla.lora_rank
+    merged = 0
+    for a_name in sorted(n for n in names if ".lora_A." in n):
+        b_name = a_name.replace(".lora_A.", ".lora_B.")
+        target = a_name.split(".lora_A.")[0].removeprefix("base_model.model.") + ".weight"
+        delta = scale * (saved[f"ema.{b_name}"] @ saved[f"ema.{a_name}"]
+                         - saved[f"model.{b_name}"] @ saved[f"model.{a_name}"])
+        got = averaged.state_dict()[target] - last.state_dict()[target]
+        torch.testing.assert_close(got, delta, rtol=0, atol=1e-5)
+        merged += int(delta.abs().max() > 1e-6)
+    assert merged > 0  # the averaged adapters moved the merged weights
