@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Optional, Sequence, Union
 
-from prismatic.util.rss import rss_bytes
+from prismatic.util.rss import peak_rss_bytes, rss_bytes
 
 
 def rss_mib(field: str = "VmRSS") -> float:
-    """Resident set size of this process in MiB; ``field="VmHWM"``: its peak so far."""
-    return rss_bytes(field) / (1 << 20)
+    """Resident set size of this process in MiB; ``field="VmHWM"``: its peak so far (never below the RSS)."""
+    return (peak_rss_bytes() if field == "VmHWM" else rss_bytes(field)) / (1 << 20)
 
 
 def write_format_twins(data_dir: str | Path, *, episodes: int = 16, steps: int = 20, size: Optional[int] = None,
@@ -120,7 +120,8 @@ def measure(loader: Any, batches: int, every: int) -> Iterator[dict[str, float]]
             now = time.perf_counter()
             cpu = sum(os.times()[:2]) - cpu0
             yield {"batch": i, "frames": frames, "fps_last": (frames - last_frames) / (now - last),
-                   "fps_all": frames / (now - start), "rss_mib": rss_mib(), "peak_rss_mib": rss_mib("VmHWM"),
+                   "fps_all": frames / (now - start), "rss_mib": (rss := rss_mib()),
+                   "peak_rss_mib": max(rss, rss_mib("VmHWM")),
                    "decode_share": (video.TOTALS.cpu_seconds - decode0) / cpu if cpu > 0 else 0.0}
             last, last_frames = now, frames
         if i >= batches:

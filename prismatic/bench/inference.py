@@ -28,7 +28,7 @@ from typing import Any, Callable, Optional
 
 import torch
 
-from prismatic.util.rss import rss_bytes
+from prismatic.util.rss import peak_rss_bytes, reset_peak_rss
 
 TINY_MODEL = "tiny-dinosiglip+tiny-llama"
 UNQUANTIZED = ("fp32", "bf16", "fp16")
@@ -66,17 +66,13 @@ def reset_peak_memory(device: torch.device) -> None:
         torch.cuda.synchronize(device)
         torch.cuda.reset_peak_memory_stats(device)
         return
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-    except OSError:
-        pass
+    reset_peak_rss()
 
 
 def peak_memory(device: torch.device) -> int:
     if device.type == "cuda":
         return torch.cuda.max_memory_allocated(device)
-    return max(rss_bytes("VmHWM"), rss_bytes("VmRSS"))
+    return peak_rss_bytes()
 
 
 # === Model and inputs ===

@@ -22,36 +22,19 @@ from prismatic.bench.memory import (
     named_config,
     rank0_startup,
 )
+from prismatic.util.rss import peak_rss_bytes, reset_peak_rss, status_bytes
 
 
 # === Measuring the tiny config ===
-def _status(field: str) -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(field + ":"):
-                return int(line.split()[1]) * 1024
-    raise KeyError(field)
-
-
-def _reset_peak() -> bool:
-    """Reset the kernel's RSS high-water mark (Linux ``clear_refs`` 5); whether it worked."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-    except OSError:
-        return False
-    return _status("VmHWM") <= _status("VmRSS") + (1 << 20)
-
-
 def _measure(fn: Callable[[], Any]) -> dict[str, Any]:
     """RSS deltas of ``fn()`` in this process, its result kept alive: ``anon`` and ``file`` (file-backed pages, e.g.
     a memory-mapped checkpoint) held after it, and the ``peak`` of the total (``VmHWM``; None if not resettable)."""
     gc.collect()
-    base = {k: _status(k) for k in ("VmRSS", "RssAnon", "RssFile")}
-    ok = _reset_peak()
+    base = {k: status_bytes(k) for k in ("VmRSS", "RssAnon", "RssFile")}
+    ok = reset_peak_rss()
     result = fn()
-    held = {k: _status(k) - v for k, v in base.items()}
-    peak = _status("VmHWM") - base["VmRSS"]
+    held = {k: status_bytes(k) - v for k, v in base.items()}
+    peak = peak_rss_bytes() - base["VmRSS"]
     del result
     return {"peak": peak if ok else None, "held": held["VmRSS"], "anon": held["RssAnon"], "file": held["RssFile"]}
 
