@@ -81,6 +81,10 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     if checkpoint is None:
         raise FileNotFoundError(f"{run_dir} has no complete checkpoint under checkpoints/ to export")
     state = CheckpointManager.read_trainer_state(checkpoint)
+    averaged = averaged_names(checkpoint) if weights != "last" else set()
+    if weights == "ema" and not averaged:
+        raise ValueError(f"{checkpoint} holds no moving average of the weights (the run had no --vla.ema_decay); "
+                         f"export its last weights with weights='last' (scripts/export_hf.py --weights last)")
     out_dtype = parse_dtype(dtype) or torch.float32
     pretrained = Path(saved["pretrained_checkpoint"]) if saved.get("pretrained_checkpoint") else None
     config, processor = starting_config(vla, pretrained, saved.get("tokenizer_path"))
@@ -99,10 +103,6 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     set_model_state_dict(model, loaded["model"], options=StateDictOptions(strict=not state["trainable_only"],
                                                                            ignore_frozen_params=state["trainable_only"]))
     del loaded
-    averaged = averaged_names(checkpoint) if weights != "last" else set()
-    if weights == "ema" and not averaged:
-        raise ValueError(f"{checkpoint} holds no moving average of the weights (the run had no --vla.ema_decay); "
-                         f"export its last weights with weights='last' (scripts/export_hf.py --weights last)")
     if averaged:
         params = dict(model.named_parameters())
         missing = sorted(averaged - set(params))
