@@ -3,7 +3,7 @@
 lerobot``, as the LeRobot dataset ``metaworld_mt_lerobot``).
 
     python scripts/collect_metaworld.py --out DATA_DIR [--tasks window-open-v3,button-press-topdown-v3,drawer-open-v3]
-        [--episodes-per-task 100] [--task-episodes TASK=N ...] [--size 128] [--seed 0] [--camera close] [--workers N] [--overwrite]
+        [--episodes-per-task 100] [--task-episodes TASK=N ...] [--action-noise 0.0] [--size 128] [--seed 0] [--camera close] [--workers N] [--overwrite]
         [--format rlds|lerobot] [--video-codec av1|h264|h264-rgb|none] [--lerobot-version v3.0|v2.1]
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
@@ -36,6 +36,9 @@ def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--episodes-per-task", type=int, default=100)
     parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
                         help="another count for one task (repeatable), e.g. button-press-topdown-v3=135")
+    parser.add_argument("--action-noise", type=float, default=0.0,
+                        help="std of Gaussian noise added to the executed xyz actions; the expert's own actions are "
+                             "recorded (DART); 0: plain expert rollouts")
     parser.add_argument("--size", type=int, default=128, help="frame height and width in pixels")
     parser.add_argument("--seed", type=int, default=0, help="goal seed (training goals: MT1 seed 2 * seed)")
     parser.add_argument("--camera", default=DEFAULT_CAMERA, help="'close' or a Meta-World camera name")
@@ -51,15 +54,17 @@ def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
         counts = parse_task_episodes(args.task_episodes, tasks, args.episodes_per_task)
     except ValueError as e:
         parser.error(str(e))
+    if args.action_noise < 0:
+        parser.error(f"--action-noise is a standard deviation, >= 0; got {args.action_noise}")
     if args.format == "lerobot":
         from prismatic.eval.metaworld.lerobot_dataset import collect_lerobot
 
         return collect_lerobot(args.out, tasks, counts, size=args.size, seed=args.seed,
                                camera=args.camera, overwrite=args.overwrite, workers=args.workers,
                                video_codec=None if args.video_codec == "none" else args.video_codec,
-                               version=args.lerobot_version)
+                               version=args.lerobot_version, action_noise=args.action_noise)
     return collect(args.out, tasks, counts, size=args.size, seed=args.seed, camera=args.camera,
-                   overwrite=args.overwrite, workers=args.workers)
+                   overwrite=args.overwrite, workers=args.workers, action_noise=args.action_noise)
 
 
 if __name__ == "__main__":

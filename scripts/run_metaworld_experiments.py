@@ -18,6 +18,9 @@
     # the default with a moving average of its weights (quickstart.py --ema), on the three validation seeds
     python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist-ema ...
         ... --seeds 100,101,102 --jobs 3 --out mw_ema
+    # demonstrations that show the expert recovering from noise in its actions (DART), likewise in its own folder
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist ...
+        ... --seeds 100,101,102 --action-noise 0.3 --jobs 3 --out mw_dart
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
@@ -62,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
                              "recorded in OUT like --train-steps")
     parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
                         help="another demonstration count for one task (repeatable); recorded in OUT likewise")
+    parser.add_argument("--action-noise", type=float, default=None, metavar="SIGMA",
+                        help="demonstrations executed with this std of xyz action noise, the expert's own actions "
+                             "recorded (quickstart.py --action-noise); recorded in OUT likewise")
     parser.add_argument("--jobs", type=int, default=1,
                         help="seeds run at once, each quick start with cores/jobs torch threads (default 1)")
     parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
@@ -79,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     quickstart_args += ["--train-steps", str(args.train_steps)] if args.train_steps else []
     quickstart_args += ["--episodes-per-task", str(args.episodes_per_task)] if args.episodes_per_task else []
     quickstart_args += [arg for item in args.task_episodes for arg in ("--task-episodes", item)]
+    quickstart_args += ["--action-noise", str(args.action_noise)] if args.action_noise else []
     try:
         records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
                                   str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,

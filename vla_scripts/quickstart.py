@@ -2,7 +2,7 @@
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
         [--head tokens|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
-        [--episodes-per-task N] [--task-episodes TASK=N ...]
+        [--episodes-per-task N] [--task-episodes TASK=N ...] [--action-noise SIGMA]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
    RLDS dataset with tensorflow-datasets (``OUT/data/metaworld_mt``: primary and wrist frames, state, actions);
@@ -64,6 +64,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "transitions as the others)")
     parser.add_argument("--task-episodes", action="append", default=[], metavar="TASK=N",
                         help="another count for one task (repeatable), e.g. button-press-topdown-v3=100")
+    parser.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+                        help="collect the demonstrations executing the expert's xyz actions plus Gaussian noise of "
+                             "this std while recording its own actions (DART); 0: plain expert rollouts")
     parser.add_argument("--eval-episodes", type=int, default=20, help="held-out-goal episodes per task")
     parser.add_argument("--train-steps", type=int, default=None, help="default: the experiment's max_steps")
     parser.add_argument("--eval-max-steps", type=int, default=None, help="episode cap (default: per task)")
@@ -99,6 +102,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                args.lr_schedule, args.image_aug, args.ema)
     except ValueError as e:
         parser.error(str(e))
+    if args.action_noise < 0:
+        parser.error(f"--action-noise is a standard deviation, >= 0; got {args.action_noise}")
     if args.quick:
         args.episodes_per_task, args.eval_episodes, args.train_steps = 4, 2, args.train_steps or 3
         args.eval_max_steps = args.eval_max_steps or 20
@@ -115,11 +120,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int | Mapping[str, int],
-                           seed: int) -> Optional[float]:
+                           seed: int, action_noise: float = 0.0) -> Optional[float]:
     """Collect the demonstrations unless this version of them is there; returns the minutes spent (``None``: reused).
 
-    ``DATA_DIR/collection.json`` records the seed and the count per task; reusing demonstrations of another seed or
-    other counts is refused (data collected before that file existed is checked by its total). An older version
+    ``DATA_DIR/collection.json`` records the seed, the count per task and, when not 0, the action noise; reusing
+    demonstrations of another seed, other counts or another noise is refused (data collected before that file existed is checked by its total). An older version
     (1.0.0: no wrist frames) is left in place, untouched and no longer read: the pipeline reads the newest version
     in ``metaworld_mt/``, and the new one holds the same episodes plus the wrist frames.
     """
@@ -128,7 +133,9 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
     from prismatic.vla.datasets.rlds.reader import load_builder
 
     counts = episode_counts(tasks, episodes_per_task)
-    asked = {"seed": seed, "episodes": counts}
+    asked: dict[str, Any] = {"seed": seed, "episodes": counts}
+    if action_noise:  # absent for plain rollouts, so the records written before the option still match
+        asked["action_noise"] = action_noise
     record = data_dir / "collection.json"
     dataset_dir = data_dir / DATASET_NAME
     info = dataset_dir / DATASET_VERSION / "dataset_info.json"
@@ -139,6 +146,9 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
             if held != asked:
                 raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds the demonstrations of {held}, not the "
                                  f"{asked} asked for: training on them would mislabel the run. {fix}")
+        elif action_noise:
+            raise SystemExit(f"{dataset_dir / DATASET_VERSION} holds demonstrations without a record of how they were "
+                             f"collected, so not known to have --action-noise {action_noise}. {fix}")
         else:
             builder = load_builder(f"{DATASET_NAME}:{DATASET_VERSION}", data_dir)
             held = sum(split.num_examples for split in builder.info.splits.values())
@@ -154,11 +164,12 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
               f"kept but no longer read; delete {dataset_dir / old[0]} to free the space). Runs already trained "
               f"in {data_dir.parent / 'runs'} are reused as they are: the primary frames, states and actions of "
               f"the two versions are the same.")
-    print(f"[1/4] collecting {_describe(counts)} expert demonstrations: {', '.join(tasks)}")
+    noise = f" (executed with action noise of std {action_noise})" if action_noise else ""
+    print(f"[1/4] collecting {_describe(counts)} expert demonstrations{noise}: {', '.join(tasks)}")
     from prismatic.eval.metaworld.collect import collect
 
     start = time.perf_counter()
-    collect(data_dir, tasks, counts, seed=seed)
+    collect(data_dir, tasks, counts, seed=seed, action_noise=action_noise)
     record.write_text(json.dumps(asked, indent=2) + "\n")
     return (time.perf_counter() - start) / 60
 
@@ -261,7 +272,8 @@ def main(argv: list[str] | None = None) -> dict:
     from prismatic.eval.metaworld.env import ensure_headless_gl
 
     ensure_headless_gl()  # fail now, naming the package to install, not after training
-    collect_minutes = collect_demonstrations(out / "data", tasks, args.episode_counts, args.seed)
+    collect_minutes = collect_demonstrations(out / "data", tasks, args.episode_counts, args.seed,
+                                             args.action_noise)
     run_dir, train_minutes, train_wall_minutes = train_vla(out / "data", out / "runs", args.train_steps, variant)
 
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
@@ -320,6 +332,7 @@ def main(argv: list[str] | None = None) -> dict:
         "center_crop": center_crop,  # how the frames were cropped at evaluation (None: a server that does not say)
         "checkpoint": str(run_dir / "hf"),
         "settings": {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "episode_counts": args.episode_counts,
+                     "action_noise": args.action_noise,
                      "eval_episodes": args.eval_episodes,
                      "train_steps": args.train_steps, "eval_max_steps": args.eval_max_steps, "quick": args.quick},
     }

@@ -22,11 +22,11 @@ def test_train_steps_and_tasks_reach_every_quick_start(tmp_path, monkeypatch) ->
     tmp_path.mkdir(exist_ok=True)
     code = runner.main(["--phase", "validation", "--variant", "metaworld", "--seeds", "100,101,102", "--train-steps",
                         "3000", "--tasks", "drawer-open-v3", "--episodes-per-task", "200", "--jobs", "3",
-                        "--task-episodes", "drawer-open-v3=250", "--out", str(tmp_path)])
+                        "--task-episodes", "drawer-open-v3=250", "--action-noise", "0.3", "--out", str(tmp_path)])
     assert code == 0
     assert seen == {"variants": ["metaworld"], "seeds": [100, 101, 102], "phase": "validation",
                     "args": ["--tasks", "drawer-open-v3", "--train-steps", "3000", "--episodes-per-task", "200",
-                             "--task-episodes", "drawer-open-v3=250"],
+                             "--task-episodes", "drawer-open-v3=250", "--action-noise", "0.3"],
                     "jobs": 3}
     runner.main(["--phase", "test", "--variant", "metaworld", "--out", str(tmp_path)])
     assert seen["args"] == [] and seen["seeds"] == [0, 1, 2]

@@ -130,3 +130,27 @@ def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_count
     assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3) is None  # reused
     with pytest.raises(SystemExit, match="holds the demonstrations of .*'seed': 3.* not the .*'seed': 4"):
         quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=4)
+    with pytest.raises(SystemExit, match="holds the demonstrations of .* not the .*'action_noise': 0.3"):
+        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
+
+
+def test_action_noise_is_recorded_with_the_demonstrations_and_must_match_to_reuse_them(tmp_path) -> None:
+    """--action-noise reaches the collection and its record; plain and noisy demonstrations never stand in for each
+    other, and a negative noise is refused before anything runs."""
+    from repo_scripts import load_script
+
+    quickstart = load_script("vla_scripts/quickstart.py")
+    assert quickstart.parse_args([]).action_noise == 0.0
+    assert quickstart.parse_args(["--action-noise", "0.3"]).action_noise == 0.3
+    with pytest.raises(SystemExit):
+        quickstart.parse_args(["--action-noise", "-0.3"])
+    data = tmp_path / "data"
+    assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3) is not None
+    assert json.loads((data / "collection.json").read_text()) == {
+        "seed": 3, "episodes": {"reach-v3": 1}, "action_noise": 0.3}
+    assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3) is None  # reused
+    with pytest.raises(SystemExit, match="holds the demonstrations of .*'action_noise': 0.3.* not the"):
+        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3)
+    (data / "collection.json").unlink()  # data from before the record: not known to be noisy
+    with pytest.raises(SystemExit, match="not known to have --action-noise 0.3"):
+        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)

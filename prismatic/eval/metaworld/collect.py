@@ -1,9 +1,11 @@
 """Collect Meta-World scripted-expert demonstrations as the RLDS dataset ``metaworld_mt``.
 
 Command line: ``python scripts/collect_metaworld.py --out DATA_DIR [--tasks ...] [--episodes-per-task 100] ...``;
-in code: ``collect(DATA_DIR, tasks, episodes_per_task, size=, seed=, camera=, overwrite=, workers=)``, where
-``episodes_per_task`` is one count for every task or a ``{task: count}`` mapping (``--task-episodes TASK=N``), e.g.
-to give a task with short demonstrations as many transitions as the others.
+in code: ``collect(DATA_DIR, tasks, episodes_per_task, size=, seed=, camera=, overwrite=, workers=,
+action_noise=)``, where ``episodes_per_task`` is one count for every task or a ``{task: count}`` mapping
+(``--task-episodes TASK=N``), e.g. to give a task with short demonstrations as many transitions as the others, and
+``action_noise`` (``--action-noise``) perturbs the executed actions while the expert's own are recorded
+(:func:`prismatic.eval.metaworld.experts.expert_episodes`).
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
 held-out goals of ``2 * seed + 1``), ending episodes on success, keeps the successful ones, and writes
@@ -63,13 +65,14 @@ def parse_task_episodes(items: list[str], tasks: list[str], default: int | Mappi
     return episode_counts(tasks, counts)
 
 
-def _rollout_task(task: str, episodes_per_task: int, seed: int, size: int, camera: str,
+def _rollout_task(task: str, episodes_per_task: int, seed: int, size: int, camera: str, action_noise: float,
                   queue: Any) -> None:
     """Worker process: put each successful expert episode of ``task`` on ``queue``, then ``None``."""
     from prismatic.vla.datasets.rlds.writer import encode_png_frames  # the writers import TensorFlow: only here
 
     try:
-        for episode in expert_episodes(task, episodes_per_task, seed=seed, size=size, camera=camera):
+        for episode in expert_episodes(task, episodes_per_task, seed=seed, size=size, camera=camera,
+                                       action_noise=action_noise):
             obs = episode["steps"]["observation"]
             for key in ("image", "wrist_image"):  # here, in parallel, not in the one writer process
                 obs[key] = encode_png_frames(obs[key])
@@ -80,12 +83,13 @@ def _rollout_task(task: str, episodes_per_task: int, seed: int, size: int, camer
 
 
 def _parallel_episodes(tasks: list[str], episodes_per_task: int | Mapping[str, int], seed: int, size: int,
-                       camera: str, workers: int) -> Iterator[tuple[str, dict[str, Any]]]:
+                       camera: str, workers: int, action_noise: float = 0.0
+                       ) -> Iterator[tuple[str, dict[str, Any]]]:
     """Yield ``(task, episode)`` in task order while up to ``workers`` processes roll tasks out concurrently."""
     counts = episode_counts(tasks, episodes_per_task)
     ctx = mp.get_context("spawn")  # no fork of a process that may hold TensorFlow / GL state
     queues = [ctx.Queue() for _ in tasks]  # unbounded: a worker ahead of the writer must not block
-    procs = [ctx.Process(target=_rollout_task, args=(t, counts[t], seed, size, camera, q), daemon=True)
+    procs = [ctx.Process(target=_rollout_task, args=(t, counts[t], seed, size, camera, action_noise, q), daemon=True)
              for t, q in zip(tasks, queues)]
     try:
         for proc in procs[:workers]:
@@ -122,6 +126,7 @@ def collect(
     camera: str = DEFAULT_CAMERA,
     overwrite: bool = False,
     workers: int | None = None,
+    action_noise: float = 0.0,
 ) -> dict[str, dict[str, float]]:
     """Collect and write the dataset; returns per-task ``{"episodes", "steps", "seconds"}`` (``seconds``: wall time
     from the start of collection to the task's last episode written)."""
@@ -131,6 +136,8 @@ def collect(
     if unknown:
         raise ValueError(f"unknown task(s) {unknown}; tasks with instructions: {sorted(TASK_INSTRUCTIONS)}")
     counts = episode_counts(tasks, episodes_per_task)
+    if action_noise < 0:
+        raise ValueError(f"action_noise is a standard deviation, >= 0; got {action_noise}")
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     stats = {task: {"episodes": 0, "steps": 0, "seconds": 0.0} for task in tasks}
     bar = progress_bar(total=sum(counts.values()), desc=f"expert episodes ({workers} workers)",
@@ -138,7 +145,7 @@ def collect(
     start = time.perf_counter()
 
     def episodes() -> Iterator[dict[str, Any]]:
-        for task, episode in _parallel_episodes(tasks, counts, seed, size, camera, workers):
+        for task, episode in _parallel_episodes(tasks, counts, seed, size, camera, workers, action_noise):
             stats[task]["episodes"] += 1
             stats[task]["steps"] += len(episode["steps"]["action"])
             stats[task]["seconds"] = time.perf_counter() - start

@@ -9,6 +9,7 @@ episode's task from its instruction (instructions are unique per task).
 from __future__ import annotations
 
 import warnings
+import zlib
 from typing import Any, Iterator
 
 import numpy as np
@@ -71,6 +72,12 @@ class RandomPolicy:
         return np.concatenate([xyz, gripper], axis=1).astype(np.float32)
 
 
+def action_noise_rng(task: str, seed: int) -> np.random.Generator:
+    """The generator of :func:`expert_episodes`' action noise for ``task`` on ``seed``'s training goals (one per
+    task, so that a task's demonstrations do not depend on which worker collects it)."""
+    return np.random.default_rng([seed, zlib.crc32(task.encode())])
+
+
 def expert_episodes(
     task: str,
     num_episodes: int,
@@ -80,18 +87,27 @@ def expert_episodes(
     camera: str = DEFAULT_CAMERA,
     max_steps: int | None = None,
     wrist: bool = True,
+    action_noise: float = 0.0,
 ) -> Iterator[dict[str, Any]]:
     """Roll out the scripted expert on ``num_episodes`` distinct *training* goals of ``task``; yield successes.
 
     Each episode is laid out for :func:`prismatic.vla.datasets.rlds.writer.write_rlds_dataset`: ``steps`` holds,
     per step ``t``, the frames and state *before* the action (``observation/image`` uint8 ``[T, size, size, 3]``,
     with ``wrist`` also ``observation/wrist_image`` from the wrist camera, ``observation/state`` float32
-    ``[T, 4]``), the Meta-World action actually executed (``action`` float32
-    ``[T, 4]``, clipped, gripper +1 = close), ``reward``, ``language_instruction`` and the RLDS flags; the last step
-    is terminal (the episode ended on success). Failed episodes are dropped; a fifth more goals than episodes are
-    drawn to replace them, and a ``RuntimeError`` says so if that is not enough.
+    ``[T, 4]``), the expert's Meta-World action for that state (``action`` float32 ``[T, 4]``, clipped, gripper
+    +1 = close), ``reward``, ``language_instruction`` and the RLDS flags; the last step is terminal (the episode
+    ended on success). Failed episodes are dropped; a fifth more goals than episodes are drawn to replace them, and
+    a ``RuntimeError`` says so if that is not enough.
+
+    ``action_noise`` > 0 executes the expert's xyz action plus Gaussian noise of that standard deviation (clipped to
+    the action box; the gripper as the expert says) while recording the expert's own action as the label, so that
+    the demonstrations visit states a little off the expert's path and show how it gets back (DART, Laskey et al.
+    2017). The noise is seeded by ``seed`` and the task, so a collection repeats.
     """
+    if action_noise < 0:
+        raise ValueError(f"action_noise is a standard deviation, >= 0; got {action_noise}")
     expert = ExpertPolicy()
+    rng = action_noise_rng(task, seed)
     num_goals = num_episodes + max(5, num_episodes // 5)
     kept = 0
     with MetaWorldEnv(task, split="train", seed=seed, num_goals=num_goals, camera=camera, size=size,
@@ -109,6 +125,9 @@ def expert_episodes(
                     wrist_images.append(obs["image_wrist"])
                 states.append(obs["proprio"])
                 actions.append(action)
+                if action_noise > 0:
+                    action = action.copy()
+                    action[:3] = np.clip(action[:3] + rng.normal(0.0, action_noise, 3), -1.0, 1.0)
                 obs, reward, terminated, truncated, info = env.step(action)
                 rewards.append(reward)
                 if terminated or truncated:

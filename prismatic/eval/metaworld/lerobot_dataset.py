@@ -71,8 +71,8 @@ def write_lerobot(episodes: Iterable[dict[str, Any]], data_dir: str | os.PathLik
 
 def collect_lerobot(out: str | Path, tasks: list[str], episodes_per_task: int | Mapping[str, int], *,
                     size: int = 128, seed: int = 0, camera: Optional[str] = None, overwrite: bool = False,
-                    workers: Optional[int] = None, video_codec: Optional[str] = "av1", version: str = "v3.0"
-                    ) -> dict[str, dict[str, float]]:
+                    workers: Optional[int] = None, video_codec: Optional[str] = "av1", version: str = "v3.0",
+                    action_noise: float = 0.0) -> dict[str, dict[str, float]]:
     """:func:`prismatic.eval.metaworld.collect.collect`, written as a LeRobot dataset; same per-task summary."""
     from prismatic.eval.metaworld.collect import _parallel_episodes
     from prismatic.eval.metaworld.env import DEFAULT_CAMERA, TASK_INSTRUCTIONS
@@ -86,7 +86,7 @@ def collect_lerobot(out: str | Path, tasks: list[str], episodes_per_task: int | 
 
     def episodes() -> Iterator[dict[str, Any]]:
         for task, episode in _parallel_episodes(tasks, episodes_per_task, seed, size, camera or DEFAULT_CAMERA,
-                                                workers):
+                                                workers, action_noise):
             stats[task]["episodes"] += 1
             stats[task]["steps"] += len(episode["steps"]["action"])
             stats[task]["seconds"] = time.perf_counter() - start

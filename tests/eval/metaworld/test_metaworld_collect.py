@@ -115,3 +115,38 @@ def test_pipeline_reads_the_wrist_frames_as_image_wrist(data_dir: Path, tmp_path
     assert primary.shape[-3:] == wrist.shape[-3:] == (32, 32, 3) and wrist.dtype == np.uint8
     assert np.abs(primary.astype(int) - wrist.astype(int)).mean() > 10
     assert obs["proprio"].shape[-1] == 4 and np.abs(obs["proprio"]).max() <= 1.0
+
+
+def test_action_noise_executes_perturbed_actions_and_records_the_experts() -> None:
+    """With ``action_noise`` the episode visits other states than the plain expert's, and replaying it (recorded
+    action + the task's seeded noise on xyz) from the same goal reproduces its states step for step, with the
+    expert's own action for every visited state as the label."""
+    from prismatic.eval.metaworld.env import MetaWorldEnv
+    from prismatic.eval.metaworld.experts import ExpertPolicy, action_noise_rng, expert_episodes
+
+    task, sigma = "button-press-topdown-v3", 0.3
+    kwargs = dict(seed=5, size=32, wrist=False)
+    (plain,) = expert_episodes(task, 1, **kwargs)
+    (noisy,) = expert_episodes(task, 1, action_noise=sigma, **kwargs)
+    (again,) = expert_episodes(task, 1, action_noise=sigma, **kwargs)
+    np.testing.assert_array_equal(noisy["steps"]["action"], again["steps"]["action"])  # seeded: it repeats
+    n = min(len(plain["steps"]["action"]), len(noisy["steps"]["action"]))
+    assert np.abs(plain["steps"]["observation"]["state"][:n] - noisy["steps"]["observation"]["state"][:n]).max() > 1e-3
+
+    expert, rng = ExpertPolicy(), action_noise_rng(task, 5)
+    states, labels = noisy["steps"]["observation"]["state"], noisy["steps"]["action"]
+    goal = int(noisy["episode_metadata"]["goal_index"])
+    executed_off_label = []
+    with MetaWorldEnv(task, split="train", seed=5, num_goals=6, size=32, wrist=False) as env:
+        obs = env.reset(goal)
+        for t, label in enumerate(labels):
+            np.testing.assert_allclose(obs["proprio"], states[t], atol=1e-6)
+            np.testing.assert_array_equal(expert.env_action(task, obs["sim_state"]), label)
+            executed = label.copy()
+            executed[:3] = np.clip(label[:3] + rng.normal(0.0, sigma, 3), -1.0, 1.0)
+            executed_off_label.append(np.abs(executed - label).max())
+            obs, _, terminated, _, info = env.step(executed)
+        assert terminated and info["success"]
+    assert np.mean(executed_off_label) > 0.1  # the executed actions really were perturbed
+    with pytest.raises(ValueError, match="standard deviation"):
+        next(expert_episodes(task, 1, action_noise=-0.1, **kwargs))
