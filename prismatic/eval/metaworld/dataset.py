@@ -7,7 +7,8 @@ prismatic.eval.metaworld.dataset``). Raw RLDS layout, one step per executed acti
     observation/image       uint8 [128, 128, 3] (PNG; upright frame before the action, ``close`` camera)
     observation/wrist_image uint8 [128, 128, 3] (PNG; the same instant from the wrist camera, ``gripperPOV``)
     observation/state       float32 [4]  hand xyz (m), gripper opening in [0, 1] (Meta-World's state[:4])
-    action                  float32 [4]  Meta-World action as executed: xyz delta, gripper effort, +1 = close
+    action                  float32 [4]  the expert's Meta-World action: xyz delta, gripper effort, +1 = close
+                                         (what was executed, unless collected with --action-noise)
     language_instruction    text         e.g. "open the drawer"
     reward, discount        float32;  is_first, is_last, is_terminal  bool (last step = success = terminal)
     episode_metadata        task (text), goal_index, mt1_seed (int32)
