@@ -27,6 +27,7 @@ from typing import Optional
 
 from prismatic.eval.metaworld.collect import DEFAULT_TASKS, collect, parse_task_episodes
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA
+from prismatic.eval.metaworld.experts import check_action_noise
 
 
 def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
@@ -52,10 +53,9 @@ def main(argv: Optional[list[str]] = None) -> dict[str, dict[str, float]]:
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     try:
         counts = parse_task_episodes(args.task_episodes, tasks, args.episodes_per_task)
+        check_action_noise(args.action_noise)
     except ValueError as e:
         parser.error(str(e))
-    if args.action_noise < 0:
-        parser.error(f"--action-noise is a standard deviation, >= 0; got {args.action_noise}")
     if args.format == "lerobot":
         from prismatic.eval.metaworld.lerobot_dataset import collect_lerobot
 

@@ -102,8 +102,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                args.lr_schedule, args.image_aug, args.ema)
     except ValueError as e:
         parser.error(str(e))
-    if args.action_noise < 0:
-        parser.error(f"--action-noise is a standard deviation, >= 0; got {args.action_noise}")
+    from prismatic.eval.metaworld.experts import check_action_noise
+
+    try:
+        check_action_noise(args.action_noise)
+    except ValueError as e:
+        parser.error(str(e))
     if args.quick:
         args.episodes_per_task, args.eval_episodes, args.train_steps = 4, 2, args.train_steps or 3
         args.eval_max_steps = args.eval_max_steps or 20
@@ -124,9 +128,10 @@ def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: 
     """Collect the demonstrations unless this version of them is there; returns the minutes spent (``None``: reused).
 
     ``DATA_DIR/collection.json`` records the seed, the count per task and, when not 0, the action noise; reusing
-    demonstrations of another seed, other counts or another noise is refused (data collected before that file existed is checked by its total). An older version
-    (1.0.0: no wrist frames) is left in place, untouched and no longer read: the pipeline reads the newest version
-    in ``metaworld_mt/``, and the new one holds the same episodes plus the wrist frames.
+    demonstrations of another seed, other counts or another noise is refused (data collected before that file
+    existed is checked by its total). An older version (1.0.0: no wrist frames) is left in place, untouched and no
+    longer read: the pipeline reads the newest version in ``metaworld_mt/``, and the new one holds the same episodes
+    plus the wrist frames.
     """
     from prismatic.eval.metaworld.collect import episode_counts
     from prismatic.eval.metaworld.dataset import DATASET_NAME, DATASET_VERSION

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA, TASK_INSTRUCTIONS
-from prismatic.eval.metaworld.experts import expert_episodes
+from prismatic.eval.metaworld.experts import check_action_noise, expert_episodes
 from prismatic.util.progress import progress_bar
 
 DEFAULT_TASKS = "window-open-v3,button-press-topdown-v3,drawer-open-v3"
@@ -136,8 +136,7 @@ def collect(
     if unknown:
         raise ValueError(f"unknown task(s) {unknown}; tasks with instructions: {sorted(TASK_INSTRUCTIONS)}")
     counts = episode_counts(tasks, episodes_per_task)
-    if action_noise < 0:
-        raise ValueError(f"action_noise is a standard deviation, >= 0; got {action_noise}")
+    check_action_noise(action_noise)  # before any worker starts
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     stats = {task: {"episodes": 0, "steps": 0, "seconds": 0.0} for task in tasks}
     bar = progress_bar(total=sum(counts.values()), desc=f"expert episodes ({workers} workers)",

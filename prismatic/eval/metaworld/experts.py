@@ -72,6 +72,13 @@ class RandomPolicy:
         return np.concatenate([xyz, gripper], axis=1).astype(np.float32)
 
 
+def check_action_noise(action_noise: float) -> float:
+    """``action_noise`` if it is a valid standard deviation (>= 0), else a ``ValueError`` naming the flag."""
+    if not action_noise >= 0:
+        raise ValueError(f"--action-noise is a standard deviation, >= 0; got {action_noise}")
+    return action_noise
+
+
 def action_noise_rng(task: str, seed: int) -> np.random.Generator:
     """The generator of :func:`expert_episodes`' action noise for ``task`` on ``seed``'s training goals (one per
     task, so that a task's demonstrations do not depend on which worker collects it)."""
@@ -104,8 +111,7 @@ def expert_episodes(
     the demonstrations visit states a little off the expert's path and show how it gets back (DART, Laskey et al.
     2017). The noise is seeded by ``seed`` and the task, so a collection repeats.
     """
-    if action_noise < 0:
-        raise ValueError(f"action_noise is a standard deviation, >= 0; got {action_noise}")
+    check_action_noise(action_noise)
     expert = ExpertPolicy()
     rng = action_noise_rng(task, seed)
     num_goals = num_episodes + max(5, num_episodes // 5)
