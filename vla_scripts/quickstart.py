@@ -194,14 +194,15 @@ def training_loop_minutes(metrics_jsonl: Path) -> float:
 
 
 def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, variant: Variant = Variant()
-              ) -> tuple[Path, float, Optional[float]]:
+              ) -> tuple[Path, float, Optional[float], str]:
     """Run ``vla_scripts/train.py`` as a user would (resuming from the last checkpoint of a half-finished run);
-    returns the run directory, the training loop's minutes and the wall minutes of this call's training process
-    (``None`` when a finished run was reused)."""
+    returns the run directory, the training loop's minutes, the wall minutes of this call's training process
+    (``None`` when a finished run was reused) and what this call did: ``trained`` (from step 0), ``resumed`` or
+    ``reused``."""
     run_dir = run_root / variant.run_name
     if (run_dir / "hf" / "config.json").is_file():
         print(f"[2/4] reusing the trained VLA in {run_dir / 'hf'}")
-        return run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), None
+        return run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), None, "reused"
     cmd = [sys.executable, str(ROOT / "vla_scripts/train.py"), "--vla.type", VLA_TYPE, "--data_root_dir", str(data_dir),
            "--run_root_dir", str(run_root), "--run_id", run_dir.name, "--dataset_modules", f"[{DATASET_MODULE}]",
            *variant.train_args(), "--vla.action_dim", "4",
@@ -209,12 +210,14 @@ def train_vla(data_dir: Path, run_root: Path, train_steps: int | None, variant: 
            "--export_dtype", "fp32"]  # evaluated in fp32 on the CPU
     if train_steps is not None:
         cmd += ["--vla.max_steps", str(train_steps)]
-    if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
+    resumed = (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir())
+    if resumed:
         cmd += ["--resume", "true"]  # draccus wants a value
     print("[2/4] training:", " ".join(cmd[1:]))
     start = time.perf_counter()
     subprocess.run(cmd, check=True)
-    return run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), (time.perf_counter() - start) / 60
+    return (run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), (time.perf_counter() - start) / 60,
+            "resumed" if resumed else "trained")
 
 
 def baselines(out: Path, tasks: list[str], episodes: int, max_steps: Optional[int], seed: int) -> dict[str, Any]:
@@ -279,7 +282,8 @@ def main(argv: list[str] | None = None) -> dict:
     ensure_headless_gl()  # fail now, naming the package to install, not after training
     collect_minutes = collect_demonstrations(out / "data", tasks, args.episode_counts, args.seed,
                                              args.action_noise)
-    run_dir, train_minutes, train_wall_minutes = train_vla(out / "data", out / "runs", args.train_steps, variant)
+    run_dir, train_minutes, train_wall_minutes, training = train_vla(out / "data", out / "runs", args.train_steps,
+                                                                     variant)
 
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
     from prismatic.eval.policies import InProcessPolicy, RemotePolicy
@@ -325,6 +329,10 @@ def main(argv: list[str] | None = None) -> dict:
         "train_minutes": train_minutes,
         "train_wall_minutes": train_wall_minutes,
         "collect_minutes": collect_minutes,
+        "training": training,
+        # whether end_to_end_minutes is a whole quick start's (demonstrations collected, trained from step 0) rather
+        # than the part of one that a resumed or reusing call ran
+        "end_to_end_complete": collect_minutes is not None and training == "trained",
         "baselines": {name: {"mean_success_rate": r["mean_success_rate"],
                              "tasks": {t: e["success_rate"] for t, e in r["tasks"].items()}}
                       for name, r in base.items()},
@@ -348,8 +356,11 @@ def main(argv: list[str] | None = None) -> dict:
     print()
     print(format_results_table({f"tiny VLA ({variant.name})": vla, "scripted expert": base["expert"],
                                 "random": base["random"]}))
-    print(f"\ntraining: {train_minutes:.1f} min; end to end: {results['end_to_end_minutes']:.1f} min; results, curves "
-          f"and rollout GIFs in {out}")
+    partial = "" if results["end_to_end_complete"] else (
+        f" (this call only: demonstrations {'collected' if collect_minutes is not None else 'reused'}, "
+        f"training {training})")
+    print(f"\ntraining: {train_minutes:.1f} min; end to end: {results['end_to_end_minutes']:.1f} min{partial}; "
+          f"results, curves and rollout GIFs in {out}")
     return results
 
 

@@ -63,6 +63,7 @@ def test_quickstart_quick_with_the_wrist_camera_and_the_state(tmp_path) -> None:
     assert results == json.loads((out / "results.json").read_text())
     assert results["inputs"] == ["primary", "wrist", "proprio"] and results["seed"] == 100
     assert results["train_minutes"] > 0 and results["end_to_end_minutes"] > results["train_wall_minutes"] > 0
+    assert results["training"] == "trained" and results["end_to_end_complete"] is True
     config = json.loads((out / "runs/metaworld-wrist-proprio/hf/config.json").read_text())
     assert (config["num_images_in_input"], config["proprio_dim"]) == (2, 4)
     assert (out / "data/metaworld_mt/1.1.0").is_dir() and results["tasks"]["drawer-open-v3"]["episodes"] == 2
@@ -73,6 +74,9 @@ def test_quickstart_quick_with_the_wrist_camera_and_the_state(tmp_path) -> None:
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "--resume true" in again.stdout and "reusing the demonstrations" in again.stdout
     assert "reusing the scripted expert's" in again.stdout  # the baselines on the same goals
+    resumed = json.loads((out / "results_metaworld-wrist-proprio.json").read_text())
+    assert resumed["training"] == "resumed" and resumed["end_to_end_complete"] is False  # only part of a run
+    assert "(this call only: demonstrations reused, training resumed)" in again.stdout
 
 
 @pytest.mark.slow

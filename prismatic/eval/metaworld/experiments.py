@@ -352,9 +352,16 @@ def _mean(records: Sequence[Mapping[str, Any]], get: Callable[[Mapping[str, Any]
     return sum(get(r) for r in records) / len(records)
 
 
+def _end_to_end(results: Mapping[str, Any]) -> Optional[float]:
+    """A quick start's end-to-end minutes, or ``None`` when that call resumed its training or reused demonstrations
+    or a trained model (its minutes are then only part of a run; records from before the field count as whole)."""
+    return results.get("end_to_end_minutes") if results.get("end_to_end_complete", True) else None
+
+
 def format_table(records: Sequence[Mapping[str, Any]], variants: Mapping[str, Variant]) -> str:
     """A Markdown table for ``docs/results.md``: one row per (variant, seed), success per task (± binomial standard
-    error) and mean, training minutes (the training loop's), the quick start's end-to-end minutes, and actions per
+    error) and mean, training minutes (the training loop's), the quick start's end-to-end minutes (``-`` for a call
+    that resumed or reused part of its run), and actions per
     second at batch 1 and 8 (executed actions, one torch thread, this machine's CPU); a variant on several seeds gets
     a row with the seeds' means and, for success, their range."""
     tasks = list(dict.fromkeys(t for r in records if r.get("status") == "ok" for t in r["results"]["tasks"]))
@@ -378,12 +385,12 @@ def format_table(records: Sequence[Mapping[str, Any]], variants: Mapping[str, Va
                      for t in tasks]
             lines.append(_row([*label, str(r["seed"]), *cells,
                                f"**{_pct(res['mean_success_rate'], res['mean_success_stderr'])}**",
-                               f"{res['train_minutes']:.1f}", _minutes(res.get("end_to_end_minutes")),
+                               f"{res['train_minutes']:.1f}", _minutes(_end_to_end(res)),
                                f"{speed['1']['actions_per_s']:.1f}", f"{speed['8']['actions_per_s']:.1f}"]))
         done = [r for r in rows if r.get("status") == "ok"]
         if len(done) > 1:
             cells = [_spread([r["results"]["tasks"][t]["success_rate"] for r in done]) for t in tasks]
-            ends = [r["results"].get("end_to_end_minutes") for r in done]
+            ends = [_end_to_end(r["results"]) for r in done]
             lines.append(_row([*label, f"mean of {len(done)} seeds (range)", *cells,
                                f"**{_spread([r['results']['mean_success_rate'] for r in done])}**",
                                f"{_mean(done, lambda r: r['results']['train_minutes']):.1f}",

@@ -138,6 +138,13 @@ def test_mean_row_over_seeds() -> None:
     assert ("| tokens K=1 | third-person | mean of 2 seeds (range) | 75% (50-100) | **75% (50-100)** | 20.0 | 35.0 | "
             "2.0 | 8.0 |") in table
 
+    # a call that resumed its training (or reused data) ran only part of a quick start: no end-to-end minutes
+    partial = record(1, 1.0)
+    partial["results"]["end_to_end_complete"] = False
+    table = experiments.format_table([record(0, 0.5), partial], {})
+    assert "| tokens K=1 | third-person | 1 | 100% ± 10 | **100% ± 10** | 20.0 | - | 2.0 | 8.0 |" in table
+    assert "| **75% (50-100)** | 20.0 | - | 2.0 | 8.0 |" in table
+
 
 def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_quickstart: list[str],
                                                           monkeypatch) -> None:
