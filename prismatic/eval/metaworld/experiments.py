@@ -361,9 +361,9 @@ def _end_to_end(results: Mapping[str, Any]) -> Optional[float]:
 def format_table(records: Sequence[Mapping[str, Any]], variants: Mapping[str, Variant]) -> str:
     """A Markdown table for ``docs/results.md``: one row per (variant, seed), success per task (± binomial standard
     error) and mean, training minutes (the training loop's), the quick start's end-to-end minutes (``-`` for a call
-    that resumed or reused part of its run), and actions per
-    second at batch 1 and 8 (executed actions, one torch thread, this machine's CPU); a variant on several seeds gets
-    a row with the seeds' means and, for success, their range."""
+    that resumed or reused part of its run), and actions per second at batch 1 and 8 (executed actions, one torch
+    thread, this machine's CPU); a variant on several seeds gets a row with the seeds' means and, for success, their
+    range."""
     tasks = list(dict.fromkeys(t for r in records if r.get("status") == "ok" for t in r["results"]["tasks"]))
     head = ["head", "inputs", "seed", *tasks, "mean", "training (min)", "end to end (min)", "actions/s, batch 1",
             "actions/s, batch 8"]
