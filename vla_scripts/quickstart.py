@@ -91,6 +91,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="train with SPEC §5's image augmentation and evaluate on the centre crop")
     parser.add_argument("--lr-schedule", default="cosine", choices=["cosine", "constant"],
                         help="cosine: the recipe's warm-up and cosine decay; constant: the paper's constant rate")
+    parser.add_argument("--learning-rate", type=float, default=default.learning_rate, metavar="LR",
+                        help="peak learning rate (default: the recipe's, tiny+mx-metaworld's 1e-3)")
     parser.add_argument("--ema", action="store_true",
                         help="keep a moving average of the weights in training (--vla.ema_decay "
                              f"{EMA_DECAY}) and evaluate it")
@@ -99,7 +101,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.execute_steps = default.execute_steps
     try:
         args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
-                               args.lr_schedule, args.image_aug, args.ema)
+                               args.lr_schedule, args.image_aug, args.ema, args.learning_rate)
     except ValueError as e:
         parser.error(str(e))
     from prismatic.eval.metaworld.experts import check_action_noise

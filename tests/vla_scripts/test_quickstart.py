@@ -37,15 +37,20 @@ def test_quickstart_quick_through_the_server(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_quickstart_quick_with_a_chunked_l1_head(tmp_path) -> None:
-    """The same plumbing with the l1 head on 4-step chunks, 2 executed open-loop per query, in-process."""
+    """The same plumbing with the l1 head on 4-step chunks, 2 executed open-loop per query, in-process, at a peak
+    learning rate of 5e-4 (in the run's name and its recorded config)."""
     out = tmp_path / "qs"
     cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--tasks",
-           "drawer-open-v3", "--head", "l1", "--action-chunk", "4", "--execute-steps", "2", "--no-wrist"]
+           "drawer-open-v3", "--head", "l1", "--action-chunk", "4", "--execute-steps", "2", "--no-wrist",
+           "--learning-rate", "5e-4"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
     assert (results["head"], results["action_chunk"], results["execute_steps"]) == ("l1", 4, 2)
-    config = json.loads((out / "runs/metaworld-l1-k4/hf/config.json").read_text())
+    assert results == json.loads((out / "results_metaworld-l1-k4-x2-lr0.0005.json").read_text())
+    run_config = json.loads((out / "runs/metaworld-l1-k4-lr0.0005/run_config.json").read_text())
+    assert run_config["vla"]["learning_rate"] == 5e-4  # the peak asked for reached the trainer
+    config = json.loads((out / "runs/metaworld-l1-k4-lr0.0005/hf/config.json").read_text())
     assert (config["action_head"], config["action_chunk"], config["action_dim"]) == ("l1", 4, 4)
     assert results["tasks"]["drawer-open-v3"]["episodes"] == 2
 
@@ -136,6 +141,18 @@ def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_count
         quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=4)
     with pytest.raises(SystemExit, match="holds the demonstrations of .* not the .*'action_noise': 0.3"):
         quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
+
+
+def test_the_peak_learning_rate_is_part_of_the_variant() -> None:
+    from repo_scripts import load_script
+
+    quickstart = load_script("vla_scripts/quickstart.py")
+    assert quickstart.parse_args([]).variant.learning_rate is None  # the recipe's 1e-3
+    variant = quickstart.parse_args(["--learning-rate", "5e-4"]).variant
+    assert variant.learning_rate == 5e-4 and variant.name == "metaworld-l1-k8-x4-wrist-lr0.0005"
+    assert variant.train_args()[-2:] == ["--vla.learning_rate", "0.0005"]
+    with pytest.raises(SystemExit):
+        quickstart.parse_args(["--learning-rate", "0"])
 
 
 def test_action_noise_is_recorded_with_the_demonstrations_and_must_match_to_reuse_them(tmp_path) -> None:

@@ -9,8 +9,8 @@ each other:
 - the training run ``runs/<run_name>``: ``metaworld`` for the first release's configuration (tokens head, K=1,
   the third-person camera only), else ``metaworld-<head>-k<K>``, then ``-wrist`` / ``-proprio`` for the inputs
   (``metaworld-l1-k8-wrist-proprio``), then ``-aug`` for training with SPEC §5's image augmentation (evaluated on
-  the centre crop), then ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine
-  decay, then ``-ema`` for a run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is
+  the centre crop), then ``-lr<peak>`` for a peak learning rate other than the recipe's 1e-3 (``-lr0.0005``), then
+  ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine decay, then ``-ema`` for a run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is
   evaluated on it. ``execute_steps`` is an evaluation setting, so it is not in the run name: variants that differ
   only there share one trained model;
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
@@ -39,7 +39,8 @@ SCHEDULES = {"cosine": None, "constant": "constant"}
 EMA_DECAY = 0.999
 
 _NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
-                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?P<constant>-constant-lr)?(?P<ema>-ema)?$")
+                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?:-lr(?P<lr>\d+(?:\.\d+)?(?:e-?\d+)?))?"
+                   r"(?P<constant>-constant-lr)?(?P<ema>-ema)?$")
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,8 @@ class Variant:
     policy is queried again (``None``: all K). ``lr_schedule``: ``cosine`` (the recipe's) or ``constant``.
     ``image_aug``: train with SPEC §5's augmentation (random 90 %-area crops, colour jitter) and evaluate on the
     centre crop of the same area, as the release does for its augmented fine-tunes. ``ema``: train keeping a
-    moving average of the weights (decay :data:`EMA_DECAY`) and evaluate the average."""
+    moving average of the weights (decay :data:`EMA_DECAY`) and evaluate the average. ``learning_rate``: the peak
+    learning rate (``None``: the recipe's, ``tiny+mx-metaworld``'s 1e-3)."""
 
     head: str = "tokens"
     chunk: int = 1
@@ -58,6 +60,7 @@ class Variant:
     lr_schedule: str = "cosine"
     image_aug: bool = False
     ema: bool = False
+    learning_rate: Optional[float] = None
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -68,6 +71,8 @@ class Variant:
             raise ValueError(f"execute_steps must be between 1 and the chunk ({self.chunk}), got {self.execute_steps}")
         if self.lr_schedule not in SCHEDULES:
             raise ValueError(f"unknown learning-rate schedule {self.lr_schedule!r}; use one of {list(SCHEDULES)}")
+        if self.learning_rate is not None and not self.learning_rate > 0:
+            raise ValueError(f"the peak learning rate must be > 0, got {self.learning_rate}")
         if self.execute_steps == self.chunk:  # all of each chunk: the default, one name for both spellings
             object.__setattr__(self, "execute_steps", None)
 
@@ -78,7 +83,8 @@ class Variant:
     @property
     def _inputs_part(self) -> str:
         return (("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
-                + ("-aug" if self.image_aug else "") + ("-constant-lr" if self.lr_schedule == "constant" else "")
+                + ("-aug" if self.image_aug else "") + (f"-lr{self.learning_rate:g}" if self.learning_rate else "")
+                + ("-constant-lr" if self.lr_schedule == "constant" else "")
                 + ("-ema" if self.ema else ""))
 
     @property
@@ -108,6 +114,7 @@ class Variant:
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
         schedule = ", constant lr" if self.lr_schedule == "constant" else ""
         aug = ", image aug" if self.image_aug else ""
+        aug += f", peak lr {self.learning_rate:g}" if self.learning_rate else ""
         ema = f", EMA {EMA_DECAY}" if self.ema else ""
         return f"{self.head} K={self.chunk}{execute}{aug}{schedule}{ema}"
 
@@ -125,6 +132,7 @@ class Variant:
         args += ["--wrist" if self.wrist else "--no-wrist", "--proprio" if self.proprio else "--no-proprio"]
         args += ["--image-aug"] if self.image_aug else []
         args += ["--ema"] if self.ema else []
+        args += ["--learning-rate", f"{self.learning_rate:g}"] if self.learning_rate else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
@@ -140,6 +148,8 @@ class Variant:
             args += ["--vla.lr_schedule", SCHEDULES[self.lr_schedule]]
         if self.ema:
             args += ["--vla.ema_decay", str(EMA_DECAY)]
+        if self.learning_rate:
+            args += ["--vla.learning_rate", f"{self.learning_rate:g}"]
         return args
 
     @classmethod
@@ -154,7 +164,8 @@ class Variant:
         return cls(head=match["head"] or "tokens", chunk=int(match["chunk"] or 1),
                    execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
                    proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine",
-                   image_aug=bool(match["aug"]), ema=bool(match["ema"]))
+                   image_aug=bool(match["aug"]), ema=bool(match["ema"]),
+                   learning_rate=float(match["lr"]) if match["lr"] else None)
 
 
 #: The quick start's default, chosen on validation seeds 100-102 by the rule docs/results.md wrote down before the

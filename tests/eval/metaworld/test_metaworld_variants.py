@@ -37,13 +37,21 @@ def test_names_and_flags() -> None:
     assert (ema.name, ema.run_name) == ("metaworld-l1-k8-x4-wrist-ema", "metaworld-l1-k8-wrist-ema")
     assert ema.quickstart_args()[-1] == "--ema" and ema.train_args()[-2:] == ["--vla.ema_decay", "0.999"]
     assert "ema" not in " ".join(default.train_args()) and ema.head_label == "l1 K=8, execute 4, EMA 0.999"
+    peak = Variant("l1", 8, 4, wrist=True, learning_rate=5e-4)
+    assert (peak.name, peak.run_name) == ("metaworld-l1-k8-x4-wrist-lr0.0005", "metaworld-l1-k8-wrist-lr0.0005")
+    assert peak.quickstart_args()[-2:] == ["--learning-rate", "0.0005"]
+    assert peak.train_args()[-2:] == ["--vla.learning_rate", "0.0005"] and peak.head_label.endswith("peak lr 0.0005")
+    assert "learning" not in " ".join(default.train_args() + default.quickstart_args())
+    assert Variant(learning_rate=2e-5, lr_schedule="constant", ema=True).name == "metaworld-lr2e-05-constant-lr-ema"
 
 
 @pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
                                      Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True),
                                      Variant(lr_schedule="constant"), Variant("l1", 8, 4, True, True, "constant"),
                                      Variant(image_aug=True), Variant("l1", 8, 4, True, False, "constant", True),
-                                     Variant("l1", 8, 4, True, ema=True), Variant(image_aug=True, ema=True)])
+                                     Variant("l1", 8, 4, True, ema=True), Variant(image_aug=True, ema=True),
+                                     Variant("l1", 8, 4, True, learning_rate=5e-4),
+                                     Variant(image_aug=True, lr_schedule="constant", learning_rate=3e-5, ema=True)])
 def test_names_read_back(variant: Variant) -> None:
     assert Variant.parse(variant.name) == variant
     assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
@@ -58,3 +66,5 @@ def test_bad_names_and_settings_say_what_is_wrong() -> None:
         Variant("diffusion")
     with pytest.raises(ValueError, match="learning-rate schedule"):
         Variant(lr_schedule="linear")
+    with pytest.raises(ValueError, match="peak learning rate must be > 0"):
+        Variant(learning_rate=-1e-3)
