@@ -3,7 +3,7 @@
     python scripts/bench_train.py [--model tiny-dinosiglip+tiny-llama] [--batch-size 8] [--steps 10]
     python scripts/bench_train.py --model prism-dinosiglip-224px+7b --batch-size 8   # on a GPU
 
-Each variant (training stage x mixed precision x activation checkpointing) runs the real training step, in its own
+Each variant (training stage x mixed precision x activation checkpointing x fused AdamW) runs the real training step, in its own
 subprocess so that its peak memory is its own (:mod:`prismatic.bench.train`). Ratios are against the first variant.
 """
 
@@ -26,10 +26,12 @@ def main() -> None:
     rows = measure_variants(args.model, args.batch_size, args.steps, args.warmup, args.threads)
     base = rows[0]
     print(f"model {args.model}, batch {args.batch_size}, device {base['device']}, median of {args.steps} steps")
-    print("| stage | bf16 mixed precision | activation ckpt | trainable params | step s | samples/s | vs first | peak MiB |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| stage | bf16 mixed precision | activation ckpt | fused AdamW | trainable params | step s | samples/s | "
+          "vs first | peak MiB |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['stage']} | {r['mixed_precision']} | {r['checkpointing']} | {r['trainable_params']:,} | "
+        print(f"| {r['stage']} | {r['mixed_precision']} | {r['checkpointing']} | {r['fused_adamw']} | "
+              f"{r['trainable_params']:,} | "
               f"{r['step_s']:.3f} | {r['samples_per_s']:.1f} | {r['samples_per_s'] / base['samples_per_s']:.2f}x | "
               f"{r['peak_mib']:.0f} |")
 

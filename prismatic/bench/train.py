@@ -1,6 +1,7 @@
 """Training throughput and peak memory of the training step, per variant (``scripts/bench_train.py``).
 
-Each variant (training stage x mixed precision x activation checkpointing) runs the real training step: the model
+Each variant (training stage x mixed precision x activation checkpointing, and the trainer's fused AdamW against
+torch's default implementation) runs the real training step: the model
 from ``prismatic.models.materialize``, the stage from ``prismatic.training.stages``, FSDP2 from
 ``prismatic.training.fsdp`` (a world of one), AdamW with gradient clipping, on synthetic batches of the model's
 input shape. :func:`measure_variants` runs every variant in its own subprocess (``python -m prismatic.bench.train``)
@@ -18,6 +19,7 @@ import time
 
 VARIANTS = [
     {"stage": "full", "mixed_precision": False, "checkpointing": False},
+    {"stage": "full", "mixed_precision": False, "checkpointing": False, "fused_adamw": False},
     {"stage": "full", "mixed_precision": True, "checkpointing": False},
     {"stage": "full", "mixed_precision": False, "checkpointing": True},
     {"stage": "lora", "mixed_precision": False, "checkpointing": False},
@@ -43,7 +45,7 @@ def run_variant(model_id: str, batch_size: int, steps: int, warmup: int, variant
     model = FSDPStrategy("fsdp-full-shard", variant["mixed_precision"], True, variant["checkpointing"]).shard(
         model.to(ctx.device), ctx.device, 1)
     model.train()
-    optimizer = build_optimizer(model, 1e-4, 0.0)
+    optimizer = build_optimizer(model, 1e-4, 0.0, fused=variant.get("fused_adamw", True))
     size, channels = config.image_sizes[0], 3 * config.num_backbones
     seq = 20 + 8  # prompt + space + 7 action tokens + EOS
     ids = torch.randint(3, config.text_config.vocab_size - 64 - 300, (batch_size, seq), device=ctx.device)
@@ -72,7 +74,7 @@ def run_variant(model_id: str, batch_size: int, steps: int, warmup: int, variant
     else:
         peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     step = sorted(times)[len(times) // 2]
-    return {**variant, "trainable_params": trainable, "step_s": step, "samples_per_s": batch_size / step,
+    return {"fused_adamw": True, **variant, "trainable_params": trainable, "step_s": step, "samples_per_s": batch_size / step,
             "peak_mib": peak_mib, "device": str(ctx.device)}
 
 

@@ -10,14 +10,19 @@ import torch.nn as nn
 SCHEDULES = ("constant", "linear-warmup+cosine-decay")
 
 
-def build_optimizer(model: nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
-    """Biases, norms and other 1-D parameters take no weight decay."""
+def build_optimizer(model: nn.Module, lr: float, weight_decay: float, fused: bool = True) -> torch.optim.AdamW:
+    """Biases, norms and other 1-D parameters take no weight decay.
+
+    ``fused``: torch's fused AdamW kernel (CPU and CUDA), one call per step instead of a dozen operations per
+    parameter; under FSDP2 each of those operations is a DTensor dispatch, which made the default implementation
+    about an eighth of a step of the quick start's tiny model on the CPU (``scripts/bench_train.py`` has the row).
+    The update is AdamW's either way, up to floating-point rounding."""
     decay, no_decay = [], []
     for name, p in model.named_parameters():
         if p.requires_grad:
             (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
     groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr)
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, fused=fused)
 
 
 def build_scheduler(optimizer: torch.optim.Optimizer, schedule: str, warmup_steps: int, total_steps: int
