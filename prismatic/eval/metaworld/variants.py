@@ -10,8 +10,8 @@ each other:
   the third-person camera only), else ``metaworld-<head>-k<K>``, then ``-wrist`` / ``-proprio`` for the inputs
   (``metaworld-l1-k8-wrist-proprio``), then ``-aug`` for training with SPEC §5's image augmentation (evaluated on
   the centre crop), then ``-lr<peak>`` for a peak learning rate other than the recipe's 1e-3 (``-lr0.0005``), then
-  ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine decay, then ``-ema`` for a run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is
-  evaluated on it. ``execute_steps`` is an evaluation setting, so it is not in the run name: variants that differ
+  ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine decay, then ``-ema`` for a
+  run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is evaluated on it. ``execute_steps`` is an evaluation setting, so it is not in the run name: variants that differ
   only there share one trained model;
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
   first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
@@ -114,9 +114,9 @@ class Variant:
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
         schedule = ", constant lr" if self.lr_schedule == "constant" else ""
         aug = ", image aug" if self.image_aug else ""
-        aug += f", peak lr {self.learning_rate:g}" if self.learning_rate else ""
+        peak = f", peak lr {self.learning_rate:g}" if self.learning_rate else ""
         ema = f", EMA {EMA_DECAY}" if self.ema else ""
-        return f"{self.head} K={self.chunk}{execute}{aug}{schedule}{ema}"
+        return f"{self.head} K={self.chunk}{execute}{aug}{peak}{schedule}{ema}"
 
     @property
     def inputs_label(self) -> str:
