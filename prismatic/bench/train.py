@@ -73,7 +73,7 @@ def run_variant(model_id: str, batch_size: int, steps: int, warmup: int, variant
     else:
         peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     step = sorted(times)[len(times) // 2]
-    return {"fused_adamw": True, **variant, "trainable_params": trainable, "step_s": step,
+    return {**variant, "fused_adamw": bool(optimizer.defaults["fused"]), "trainable_params": trainable, "step_s": step,
             "samples_per_s": batch_size / step, "peak_mib": peak_mib, "device": str(ctx.device)}
 
 
