@@ -1,5 +1,5 @@
 """The training benchmark's rows: each variant runs the real training step in its own process and reports what it
-ran (here the row of torch's default AdamW beside the trainer's fused one, one step of batch 2)."""
+ran (here the row of torch's default AdamW, one step of batch 2)."""
 
 from __future__ import annotations
 
@@ -20,9 +20,9 @@ def _row(variant: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_the_default_adamw_row_runs_beside_the_fused_one() -> None:
-    assert VARIANTS[0].get("fused_adamw", True) and VARIANTS[1]["fused_adamw"] is False
-    rows = [_row(0), _row(1)]
-    assert [r["fused_adamw"] for r in rows] == [True, False]
-    for r in rows:
-        assert r["stage"] == "full" and r["trainable_params"] > 100_000 and r["step_s"] > 0 and r["peak_mib"] > 0
+def test_the_default_adamw_row_runs_torch_s_default_implementation() -> None:
+    """The first row is the trainer's (fused, ``tests/training/test_optim.py``); the second differs only there."""
+    assert {**VARIANTS[0], "fused_adamw": False} == VARIANTS[1]
+    row = _row(1)
+    assert row["fused_adamw"] is False  # read from the optimizer the child built, not echoed from the variant
+    assert row["stage"] == "full" and row["trainable_params"] > 100_000 and row["step_s"] > 0 and row["peak_mib"] > 0
