@@ -3,8 +3,9 @@
     python scripts/bench_train.py [--model tiny-dinosiglip+tiny-llama] [--batch-size 8] [--steps 10]
     python scripts/bench_train.py --model prism-dinosiglip-224px+7b --batch-size 8   # on a GPU
 
-Each variant (training stage x mixed precision x activation checkpointing x fused AdamW) runs the real training step, in its own
-subprocess so that its peak memory is its own (:mod:`prismatic.bench.train`). Ratios are against the first variant.
+Each variant (training stage x mixed precision x activation checkpointing x fused AdamW) runs the real training
+step, in its own subprocess so that its peak memory is its own (:mod:`prismatic.bench.train`). Ratios are against
+the first variant.
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
 Each variant (training stage x mixed precision x activation checkpointing, and the trainer's fused AdamW against
 torch's default implementation) runs the real training step: the model from ``prismatic.models.materialize``, the
 stage from ``prismatic.training.stages``, FSDP2 from ``prismatic.training.fsdp`` (a world of one), AdamW with
-gradient clipping, on synthetic batches of the model's input shape. :func:`measure_variants` runs every variant in its own subprocess (``python -m prismatic.bench.train``)
-so that its peak memory (CUDA's max allocated, or the process's peak RSS on the CPU) is its own.
+gradient clipping, on synthetic batches of the model's input shape. :func:`measure_variants` runs every variant in
+its own subprocess (``python -m prismatic.bench.train``) so that its peak memory (CUDA's max allocated, or the
+process's peak RSS on the CPU) is its own.
 """
 
 from __future__ import annotations
@@ -73,8 +74,8 @@ def run_variant(model_id: str, batch_size: int, steps: int, warmup: int, variant
     else:
         peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     step = sorted(times)[len(times) // 2]
-    return {**variant, "fused_adamw": bool(optimizer.defaults["fused"]), "trainable_params": trainable, "step_s": step,
-            "samples_per_s": batch_size / step, "peak_mib": peak_mib, "device": str(ctx.device)}
+    return {**variant, "fused_adamw": bool(optimizer.defaults["fused"]), "trainable_params": trainable,
+            "step_s": step, "samples_per_s": batch_size / step, "peak_mib": peak_mib, "device": str(ctx.device)}
 
 
 def measure_variants(model_id: str, batch_size: int, steps: int, warmup: int, threads: int = 1) -> list[dict]:

@@ -11,8 +11,9 @@ each other:
   (``metaworld-l1-k8-wrist-proprio``), then ``-aug`` for training with SPEC §5's image augmentation (evaluated on
   the centre crop), then ``-lr<peak>`` for a peak learning rate other than the recipe's 1e-3 (``-lr0.0005``), then
   ``-constant-lr`` for the paper's constant learning rate instead of the recipe's cosine decay, then ``-ema`` for a
-  run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is evaluated on it. ``execute_steps`` is an evaluation setting, so it is not in the run name: variants that differ
-  only there share one trained model;
+  run that keeps a moving average of its weights (decay :data:`EMA_DECAY`) and is evaluated on it.
+  ``execute_steps`` is an evaluation setting, so it is not in the run name: variants that differ only there share
+  one trained model;
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
   first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
 
@@ -81,9 +82,14 @@ class Variant:
         return "" if (self.head, self.chunk) == ("tokens", 1) else f"-{self.head}-k{self.chunk}"
 
     @property
+    def _peak_text(self) -> str:
+        """The peak learning rate as names and command lines spell it (``0.0005``); empty for the recipe's."""
+        return f"{self.learning_rate:g}" if self.learning_rate else ""
+
+    @property
     def _inputs_part(self) -> str:
         return (("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
-                + ("-aug" if self.image_aug else "") + (f"-lr{self.learning_rate:g}" if self.learning_rate else "")
+                + ("-aug" if self.image_aug else "") + (f"-lr{self._peak_text}" if self._peak_text else "")
                 + ("-constant-lr" if self.lr_schedule == "constant" else "")
                 + ("-ema" if self.ema else ""))
 
@@ -114,7 +120,7 @@ class Variant:
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
         schedule = ", constant lr" if self.lr_schedule == "constant" else ""
         aug = ", image aug" if self.image_aug else ""
-        peak = f", peak lr {self.learning_rate:g}" if self.learning_rate else ""
+        peak = f", peak lr {self._peak_text}" if self._peak_text else ""
         ema = f", EMA {EMA_DECAY}" if self.ema else ""
         return f"{self.head} K={self.chunk}{execute}{aug}{peak}{schedule}{ema}"
 
@@ -132,7 +138,7 @@ class Variant:
         args += ["--wrist" if self.wrist else "--no-wrist", "--proprio" if self.proprio else "--no-proprio"]
         args += ["--image-aug"] if self.image_aug else []
         args += ["--ema"] if self.ema else []
-        args += ["--learning-rate", f"{self.learning_rate:g}"] if self.learning_rate else []
+        args += ["--learning-rate", self._peak_text] if self._peak_text else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
@@ -148,8 +154,8 @@ class Variant:
             args += ["--vla.lr_schedule", SCHEDULES[self.lr_schedule]]
         if self.ema:
             args += ["--vla.ema_decay", str(EMA_DECAY)]
-        if self.learning_rate:
-            args += ["--vla.learning_rate", f"{self.learning_rate:g}"]
+        if self._peak_text:
+            args += ["--vla.learning_rate", self._peak_text]
         return args
 
     @classmethod
