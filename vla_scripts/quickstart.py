@@ -93,6 +93,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="cosine: the recipe's warm-up and cosine decay; constant: the paper's constant rate")
     parser.add_argument("--learning-rate", type=float, default=default.learning_rate, metavar="LR",
                         help="peak learning rate (default: the recipe's, tiny+mx-metaworld's 1e-3)")
+    parser.add_argument("--train-seed", type=int, default=None, metavar="N",
+                        help="the trainer's --seed (initialization and data shuffle; default: the trainer's, 7); "
+                             "the run is named -ts<N>, so trainings of one recipe on the same demonstrations differ")
+    parser.add_argument("--batch-size", type=int, default=None, metavar="B",
+                        help="training batch (default: the recipe's 32) on the recipe's samples: 2,500 x 32 / B steps "
+                             "and 100 x 32 / B warm-up steps; the run is named -b<B>")
     parser.add_argument("--ema", action="store_true",
                         help="keep a moving average of the weights in training (--vla.ema_decay "
                              f"{EMA_DECAY}) and evaluate it")
@@ -101,7 +107,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.execute_steps = default.execute_steps
     try:
         args.variant = Variant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
-                               args.lr_schedule, args.image_aug, args.ema, args.learning_rate)
+                               args.lr_schedule, args.image_aug, args.ema, args.learning_rate, args.train_seed,
+                               args.batch_size)
     except ValueError as e:
         parser.error(str(e))
     from prismatic.eval.metaworld.experts import check_action_noise
@@ -238,8 +245,16 @@ def baselines(out: Path, tasks: list[str], episodes: int, max_steps: Optional[in
     print("[4/4] baselines: the scripted expert and a random policy")
     results = {"expert": evaluate(ExpertPolicy(), tasks, episodes, max_steps, seed=seed, progress=False),
                "random": evaluate(RandomPolicy(seed), tasks, episodes, max_steps, seed=seed, progress=False)}
-    path.write_text(json.dumps({"key": key, "results": results}, indent=2) + "\n")
+    write_atomically(path, json.dumps({"key": key, "results": results}, indent=2) + "\n")
     return results
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write through a temporary file of this process, then rename: other variants of the seed may run beside this
+    one (the experiment runner's jobs) and read or write the same file (baselines.json, results.json)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def _free_port() -> int:
@@ -353,8 +368,8 @@ def main(argv: list[str] | None = None) -> dict:
     }
     results["end_to_end_minutes"] = (time.perf_counter() - start) / 60
     text = json.dumps(results, indent=2) + "\n"
-    (out / f"results_{variant.name}.json").write_text(text)
-    (out / "results.json").write_text(text)  # the latest run's, where the first release wrote it
+    write_atomically(out / f"results_{variant.name}.json", text)
+    write_atomically(out / "results.json", text)  # the latest run's, where the first release wrote it
     print()
     print(format_results_table({f"tiny VLA ({variant.name})": vla, "scripted expert": base["expert"],
                                 "random": base["random"]}))

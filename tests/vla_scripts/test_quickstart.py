@@ -38,19 +38,21 @@ def test_quickstart_quick_through_the_server(tmp_path) -> None:
 @pytest.mark.slow
 def test_quickstart_quick_with_a_chunked_l1_head(tmp_path) -> None:
     """The same plumbing with the l1 head on 4-step chunks, 2 executed open-loop per query, in-process, at a peak
-    learning rate of 5e-4 (in the run's name and its recorded config)."""
+    learning rate of 5e-4, trainer seed 3 and batch 16 (in the run's name and its recorded config)."""
     out = tmp_path / "qs"
     cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--tasks",
            "drawer-open-v3", "--head", "l1", "--action-chunk", "4", "--execute-steps", "2", "--no-wrist",
-           "--learning-rate", "5e-4"]
+           "--learning-rate", "5e-4", "--train-seed", "3", "--batch-size", "16"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
     assert (results["head"], results["action_chunk"], results["execute_steps"]) == ("l1", 4, 2)
-    assert results == json.loads((out / "results_metaworld-l1-k4-x2-lr0.0005.json").read_text())
-    run_config = json.loads((out / "runs/metaworld-l1-k4-lr0.0005/run_config.json").read_text())
+    assert results == json.loads((out / "results_metaworld-l1-k4-x2-b16-lr0.0005-ts3.json").read_text())
+    run_config = json.loads((out / "runs/metaworld-l1-k4-b16-lr0.0005-ts3/run_config.json").read_text())
     assert run_config["vla"]["learning_rate"] == 5e-4  # the peak asked for reached the trainer
-    config = json.loads((out / "runs/metaworld-l1-k4-lr0.0005/hf/config.json").read_text())
+    assert run_config["seed"] == 3  # and so did the trainer's seed and the batch
+    assert (run_config["vla"]["global_batch_size"], run_config["vla"]["max_steps"]) == (16, 3)  # --quick's 3 steps
+    config = json.loads((out / "runs/metaworld-l1-k4-b16-lr0.0005-ts3/hf/config.json").read_text())
     assert (config["action_head"], config["action_chunk"], config["action_dim"]) == ("l1", 4, 4)
     assert results["tasks"]["drawer-open-v3"]["episodes"] == 2
 
@@ -153,6 +155,29 @@ def test_the_peak_learning_rate_is_part_of_the_variant() -> None:
     assert variant.train_args()[-2:] == ["--vla.learning_rate", "0.0005"]
     with pytest.raises(SystemExit):
         quickstart.parse_args(["--learning-rate", "0"])
+
+
+def test_the_trainer_seed_is_part_of_the_variant() -> None:
+    from repo_scripts import load_script
+
+    quickstart = load_script("vla_scripts/quickstart.py")
+    assert quickstart.parse_args([]).variant.train_seed is None  # the trainer's own default
+    variant = quickstart.parse_args(["--train-seed", "9"]).variant
+    assert variant.train_seed == 9 and variant.name == "metaworld-l1-k8-x4-wrist-ts9"
+    assert variant.train_args()[-2:] == ["--seed", "9"]
+    with pytest.raises(SystemExit):
+        quickstart.parse_args(["--train-seed", "-2"])
+
+
+def test_the_batch_is_part_of_the_variant() -> None:
+    from repo_scripts import load_script
+
+    quickstart = load_script("vla_scripts/quickstart.py")
+    variant = quickstart.parse_args(["--batch-size", "16"]).variant
+    assert variant.batch_size == 16 and variant.name == "metaworld-l1-k8-x4-wrist-b16"
+    assert "--vla.max_steps" in variant.train_args()
+    with pytest.raises(SystemExit):
+        quickstart.parse_args(["--batch-size", "30"])
 
 
 def test_action_noise_is_recorded_with_the_demonstrations_and_must_match_to_reuse_them(tmp_path) -> None:

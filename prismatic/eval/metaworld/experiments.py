@@ -20,10 +20,13 @@ is recorded with the tail of its log and the runner goes on with the next; the n
 of quick-start settings (so ``--quick`` numbers never land in a table of full runs). After every (variant, seed)
 the table ``OUT/table_<phase>.md`` is rewritten from the records, so it is current even while the runner works.
 
-With ``jobs > 1`` that many seeds run at once (each seed's variants still in order, so its demonstrations are
-collected once), and every quick start gets ``cores / jobs`` torch threads (``OMP_NUM_THREADS``) unless the caller
-set it: on 2 cores, three seeds as three one-thread processes keep both cores busy through the phases a single run
-leaves half idle (collection, evaluation), at the price of slower single runs.
+With ``jobs > 1`` that many quick starts run at once: first the first variant of every seed (which collects the
+seed's demonstrations), then the seeds' other variants as workers free up, each on the demonstrations already there
+(one at a time per seed if its first variant failed, so that no two quick starts collect into one folder); so three
+trainer seeds of one recipe on one seed (``-ts8``, ``-ts9``, ``-ts10``) run side by side. Every quick start gets
+``cores / jobs`` torch threads (``OMP_NUM_THREADS``) unless the caller set it: on 2 cores, three runs as three
+one-thread processes keep both cores busy through the phases a single run leaves half idle (collection,
+evaluation), at the price of slower single runs.
 
 Phases follow the seed protocol of ``docs/results.md``: ``validation`` runs on seeds 100-102 only (every choice
 is made there; one seed per variant is the default), ``test`` on seeds 0-2 only (the chosen configuration, reported
@@ -262,10 +265,11 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
                     quickstart: Sequence[str], *, quickstart_args: Sequence[str] = (),
                     measure: Measure = default_measure, timeout_s: float = DEFAULT_TIMEOUT_H * 3600,
                     jobs: int = 1) -> list[dict[str, Any]]:
-    """Run every (variant, seed) not yet recorded as ``ok``, ``jobs`` seeds at a time; returns all their records
+    """Run every (variant, seed) not yet recorded as ``ok``, ``jobs`` at a time; returns all their records
     (seed-major) and writes ``OUT/table_<phase>.md``. ``quickstart`` is the command that starts the quick start
     (``[python, vla_scripts/quickstart.py]``); ``quickstart_args`` go to every call (``--quick``, ``--tasks ...``)."""
     check_seeds(phase, seeds)
+    variants = list({v.name: v for v in variants}.values())  # a name given twice runs once
     if not variants:
         raise ValueError("no variants to run")
     if jobs < 1:
@@ -278,39 +282,60 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
            else {"OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 1) // jobs))})
     table_lock, stop = threading.Lock(), threading.Event()
 
-    def run_seed(seed: int) -> list[dict[str, Any]]:
-        records = []
-        for variant in variants:  # the first variant collects the seed's demonstrations, the rest reuse them
-            if stop.is_set():
-                break
-            path = record_path(out, variant, seed)
-            if path.is_file() and json.loads(path.read_text()).get("status") == "ok":
-                log(f"skipping {variant.name} seed {seed}: recorded in {path.name}")
-                records.append(json.loads(path.read_text()))
-            else:
-                records.append(run_one(out, variant, seed, phase, quickstart, quickstart_args, measure, timeout_s,
-                                       log, env))
-            with table_lock:
-                write_table(out, phase, variants, seeds)
-        return records
+    def run_pair(variant: Variant, seed: int) -> Optional[dict[str, Any]]:
+        if stop.is_set():
+            return None
+        path = record_path(out, variant, seed)
+        if path.is_file() and json.loads(path.read_text()).get("status") == "ok":
+            log(f"skipping {variant.name} seed {seed}: recorded in {path.name}")
+            record = json.loads(path.read_text())
+        else:
+            record = run_one(out, variant, seed, phase, quickstart, quickstart_args, measure, timeout_s, log, env)
+        with table_lock:
+            write_table(out, phase, variants, seeds)
+        return record
+
+    # The first variant of a seed collects its demonstrations; the others start once it is done and reuse them,
+    # one at a time if it failed (so that two quick starts never collect into one folder).
+    first_done = {seed: threading.Event() for seed in seeds}
+    first_ok: dict[int, bool] = {}
+    seed_locks = {seed: threading.Lock() for seed in seeds}
+
+    def run_first(seed: int) -> Optional[dict[str, Any]]:
+        try:
+            record = run_pair(variants[0], seed)
+            first_ok[seed] = record is not None and record["status"] == "ok"
+            return record
+        finally:
+            first_done[seed].set()
+
+    def run_other(variant: Variant, seed: int) -> Optional[dict[str, Any]]:
+        first_done[seed].wait()
+        if first_ok.get(seed):
+            return run_pair(variant, seed)
+        with seed_locks[seed]:
+            return run_pair(variant, seed)
 
     with _exclusive(out), _sigterm_as_exit():
         _check_settings(out, quickstart_args)
         log(f"{phase}: {len(variants)} variant(s) x seeds {list(seeds)} in {out}"
-            + (f", {jobs} seeds at a time ({env.get('OMP_NUM_THREADS', 'the caller set OMP_NUM_THREADS')} torch "
+            + (f", {jobs} quick starts at a time ({env.get('OMP_NUM_THREADS', 'the caller set OMP_NUM_THREADS')} torch "
                f"threads each)" if jobs > 1 else ""))
         if jobs == 1:
-            records = [r for seed in seeds for r in run_seed(seed)]
+            done = [run_pair(variant, seed) for seed in seeds for variant in variants]
         else:
             pool = ThreadPoolExecutor(max_workers=jobs)
-            try:
-                records = [r for rs in pool.map(run_seed, seeds) for r in rs]
+            try:  # every seed's first variant is queued before any other, so no worker waits on a queued task
+                futures = {(seed, variants[0].name): pool.submit(run_first, seed) for seed in seeds}
+                futures |= {(seed, v.name): pool.submit(run_other, v, seed) for seed in seeds for v in variants[1:]}
+                done = [futures[seed, v.name].result() for seed in seeds for v in variants]
             except BaseException:  # stopped: no new quick starts, and the running ones go down with the runner
                 stop.set()
                 _kill_running()
                 raise
             finally:
                 pool.shutdown(wait=True)
+        records = [r for r in done if r is not None]
         failed = [f"{r['variant']} seed {r['seed']}" for r in records if r["status"] != "ok"]
         log(f"{phase} finished: {len(records) - len(failed)} ok, {len(failed)} failed {failed or ''}; table in "
             f"{out / f'table_{phase}.md'}")

@@ -38,10 +38,15 @@ SCHEDULES = {"cosine": None, "constant": "constant"}
 #: 1,000 of the recipe's 2,500 steps, so the average spans the second half of the cosine decay rather than only its
 #: last, nearly still steps (written down with the validation rule in docs/results.md before any run).
 EMA_DECAY = 0.999
+#: The recipe's batch, steps and warm-up steps (``tiny+mx-metaworld``; a test keeps them equal to the registry's). A
+#: variant with another batch trains on as many samples: steps and warm-up scale by ``RECIPE_BATCH / batch``.
+RECIPE_BATCH, RECIPE_STEPS, RECIPE_WARMUP = 32, 2500, 100
+WARMUP_SAMPLES = RECIPE_BATCH * RECIPE_WARMUP  # a batch that divides it divides the steps' samples too (25 times it)
 
 _NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
-                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?:-lr(?P<lr>\d+(?:\.\d+)?(?:e-?\d+)?))?"
-                   r"(?P<constant>-constant-lr)?(?P<ema>-ema)?$")
+                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?:-b(?P<batch>\d+))?"
+                   r"(?:-lr(?P<lr>\d+(?:\.\d+)?(?:e-?\d+)?))?"
+                   r"(?P<constant>-constant-lr)?(?P<ema>-ema)?(?:-ts(?P<train_seed>\d+))?$")
 
 
 @dataclass(frozen=True)
@@ -51,7 +56,11 @@ class Variant:
     ``image_aug``: train with SPEC §5's augmentation (random 90 %-area crops, colour jitter) and evaluate on the
     centre crop of the same area, as the release does for its augmented fine-tunes. ``ema``: train keeping a
     moving average of the weights (decay :data:`EMA_DECAY`) and evaluate the average. ``learning_rate``: the peak
-    learning rate (``None``: the recipe's, ``tiny+mx-metaworld``'s 1e-3)."""
+    learning rate (``None``: the recipe's, ``tiny+mx-metaworld``'s 1e-3). ``train_seed``: the trainer's ``--seed``
+    (the weights' initialization and the data stream's shuffle; ``None``: the trainer's default, 7), named ``-ts<N>``,
+    so that several trainings of one recipe on the same demonstrations are runs of their own. ``batch_size``: the
+    training batch (``None``: the recipe's 32), named ``-b<N>``, on the recipe's number of samples (steps and warm-up
+    steps scaled to match)."""
 
     head: str = "tokens"
     chunk: int = 1
@@ -62,6 +71,8 @@ class Variant:
     image_aug: bool = False
     ema: bool = False
     learning_rate: Optional[float] = None
+    train_seed: Optional[int] = None
+    batch_size: Optional[int] = None
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -74,6 +85,11 @@ class Variant:
             raise ValueError(f"unknown learning-rate schedule {self.lr_schedule!r}; use one of {list(SCHEDULES)}")
         if self.learning_rate is not None and not self.learning_rate > 0:
             raise ValueError(f"the peak learning rate must be > 0, got {self.learning_rate}")
+        if self.batch_size is not None and not (self.batch_size > 0 and WARMUP_SAMPLES % self.batch_size == 0):
+            raise ValueError(f"the batch must divide the recipe's {RECIPE_BATCH * RECIPE_WARMUP} warm-up samples "
+                             f"(so the steps scale exactly), got {self.batch_size}")
+        if self.train_seed is not None and self.train_seed < 0:
+            raise ValueError(f"the trainer's seed must be >= 0, got {self.train_seed}")
         if self.execute_steps == self.chunk:  # all of each chunk: the default, one name for both spellings
             object.__setattr__(self, "execute_steps", None)
 
@@ -89,9 +105,12 @@ class Variant:
     @property
     def _inputs_part(self) -> str:
         return (("-wrist" if self.wrist else "") + ("-proprio" if self.proprio else "")
-                + ("-aug" if self.image_aug else "") + (f"-lr{self._peak_text}" if self._peak_text else "")
+                + ("-aug" if self.image_aug else "")
+                + (f"-b{self.batch_size}" if self.batch_size is not None else "")
+                + (f"-lr{self._peak_text}" if self._peak_text else "")
                 + ("-constant-lr" if self.lr_schedule == "constant" else "")
-                + ("-ema" if self.ema else ""))
+                + ("-ema" if self.ema else "")
+                + (f"-ts{self.train_seed}" if self.train_seed is not None else ""))
 
     @property
     def run_name(self) -> str:
@@ -120,9 +139,11 @@ class Variant:
         execute = f", execute {self.execute_steps}" if self.execute_steps is not None else ""
         schedule = ", constant lr" if self.lr_schedule == "constant" else ""
         aug = ", image aug" if self.image_aug else ""
+        batch = f", batch {self.batch_size}" if self.batch_size is not None else ""
         peak = f", peak lr {self._peak_text}" if self._peak_text else ""
         ema = f", EMA {EMA_DECAY}" if self.ema else ""
-        return f"{self.head} K={self.chunk}{execute}{aug}{peak}{schedule}{ema}"
+        seed = f", trainer seed {self.train_seed}" if self.train_seed is not None else ""
+        return f"{self.head} K={self.chunk}{execute}{aug}{batch}{peak}{schedule}{ema}{seed}"
 
     @property
     def inputs_label(self) -> str:
@@ -139,10 +160,12 @@ class Variant:
         args += ["--image-aug"] if self.image_aug else []
         args += ["--ema"] if self.ema else []
         args += ["--learning-rate", self._peak_text] if self._peak_text else []
+        args += ["--train-seed", str(self.train_seed)] if self.train_seed is not None else []
+        args += ["--batch-size", str(self.batch_size)] if self.batch_size is not None else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
-        """The ``vla_scripts/train.py`` flags of this variant's model (head, chunk, cameras, state size)."""
+        """The ``vla_scripts/train.py`` flags of this variant (head, chunk, cameras, state size, recipe changes)."""
         args = ["--vla.action_head", self.head, "--vla.action_chunk", str(self.chunk)]
         if self.wrist:
             args += ["--vla.camera_views", "[primary, wrist]"]
@@ -156,6 +179,13 @@ class Variant:
             args += ["--vla.ema_decay", str(EMA_DECAY)]
         if self._peak_text:
             args += ["--vla.learning_rate", self._peak_text]
+        if self.train_seed is not None:
+            args += ["--seed", str(self.train_seed)]
+        if self.batch_size is not None:
+            batch = str(self.batch_size)
+            args += ["--vla.global_batch_size", batch, "--vla.per_device_batch_size", batch,
+                     "--vla.max_steps", str(RECIPE_STEPS * RECIPE_BATCH // self.batch_size),
+                     "--vla.warmup_steps", str(WARMUP_SAMPLES // self.batch_size)]
         return args
 
     @classmethod
@@ -171,7 +201,9 @@ class Variant:
                    execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
                    proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine",
                    image_aug=bool(match["aug"]), ema=bool(match["ema"]),
-                   learning_rate=float(match["lr"]) if match["lr"] else None)
+                   learning_rate=float(match["lr"]) if match["lr"] else None,
+                   train_seed=int(match["train_seed"]) if match["train_seed"] else None,
+                   batch_size=int(match["batch"]) if match["batch"] else None)
 
 
 #: The quick start's default, chosen on validation seeds 100-102 by the rule docs/results.md wrote down before the

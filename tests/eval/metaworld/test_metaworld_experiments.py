@@ -26,25 +26,26 @@ FAKE_QUICKSTART = textwrap.dedent('''
     Variant = variants.Variant
 
     p = argparse.ArgumentParser()
-    for flag in ("--out", "--seed", "--head", "--action-chunk", "--execute-steps", "--tasks"):
+    for flag in ("--out", "--seed", "--head", "--action-chunk", "--execute-steps", "--tasks", "--train-seed"):
         p.add_argument(flag)
     for flag in ("--wrist", "--proprio"):
         p.add_argument(flag, action=argparse.BooleanOptionalAction, default=False)
     p.add_argument("--quick", action="store_true")
     a = p.parse_args()
     out = pathlib.Path(a.out)
+    v = Variant(a.head, int(a.action_chunk), int(a.execute_steps) if a.execute_steps else None, a.wrist, a.proprio,
+                train_seed=int(a.train_seed) if a.train_seed else None)
     with open(out.parent / "calls.txt", "a") as f:
         f.write(" ".join(sys.argv[1:]) + "\\n")
     if os.environ.get("FAKE_SLEEP"):  # concurrency check: each run says when it ran and with how many threads
         begin = time.time()
         time.sleep(float(os.environ["FAKE_SLEEP"]))
-        (out / "ran.json").write_text(json.dumps([begin, time.time(), os.environ.get("OMP_NUM_THREADS")]))
+        (out / f"ran_{v.name}.json").write_text(json.dumps([begin, time.time(), os.environ.get("OMP_NUM_THREADS")]))
     if a.proprio and not a.wrist:
         time.sleep(60)  # hangs: the runner's time-out kills it
     if a.proprio:
         print("boom: no state for you")
         sys.exit(3)
-    v = Variant(a.head, int(a.action_chunk), int(a.execute_steps) if a.execute_steps else None, a.wrist)
     tasks = {t: {"success_rate": 0.5, "stderr": 0.1, "episodes": 2} for t in ("window-open-v3", "drawer-open-v3")}
     results = {"variant": v.name, "tasks": tasks, "mean_success_rate": 0.5, "mean_success_stderr": 0.07,
                "train_minutes": 1.5, "checkpoint": str(out / "runs" / v.run_name / "hf"), "seed": int(a.seed)}
@@ -156,12 +157,44 @@ def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_q
                                           measure=_Timing(), jobs=3)
     assert [(r["seed"], r["status"], r["torch_threads"]) for r in records] == [(0, "ok", "2"), (1, "ok", "2"),
                                                                                (2, "ok", "2")]
-    spans = [json.loads((out / f"seed{s}" / "ran.json").read_text()) for s in (0, 1, 2)]
+    spans = [json.loads((out / f"seed{s}" / "ran_metaworld-wrist.json").read_text()) for s in (0, 1, 2)]
     assert all(threads == "2" for *_, threads in spans)
     assert max(begin for begin, *_ in spans) < min(end for _, end, _ in spans)  # all three were running at once
     assert "mean of 3 seeds (range)" in (out / "table_test.md").read_text()
     with pytest.raises(ValueError, match="jobs"):
         experiments.run_experiments(out, [Variant()], [0], "test", fake_quickstart, measure=_Timing(), jobs=0)
+
+
+def test_a_seeds_other_variants_run_at_once_after_its_first(tmp_path: Path, fake_quickstart: list[str],
+                                                             monkeypatch) -> None:
+    """Three trainer seeds of one recipe on one goal seed: the first (which collects the demonstrations) runs alone,
+    then the other two side by side; a variant given twice runs once."""
+    monkeypatch.setenv("FAKE_SLEEP", "2")
+    out = tmp_path / "exp"
+    runs = [Variant("l1", 8, 4, wrist=True, train_seed=s) for s in (8, 9, 10)]
+    records = experiments.run_experiments(out, [*runs, runs[1]], [102], "validation", fake_quickstart,
+                                          measure=_Timing(), jobs=3)
+    assert [(r["variant"], r["status"]) for r in records] == [(v.name, "ok") for v in runs]
+    assert [v.name for v in runs] == [f"metaworld-l1-k8-x4-wrist-ts{s}" for s in (8, 9, 10)]
+    assert sorted(call.split("--train-seed ")[1].split()[0] for call in _calls(out)) == ["10", "8", "9"]
+    first, *others = [json.loads((out / "seed102" / f"ran_{v.name}.json").read_text()) for v in runs]
+    assert all(begin >= first[1] for begin, *_ in others)  # after the first had finished
+    assert max(b for b, *_ in others) < min(e for _, e, _ in others)  # and with each other
+    assert "trainer seed 9" in (out / "table_validation.md").read_text()
+
+
+def test_after_a_failed_first_variant_the_others_run_one_at_a_time(tmp_path: Path, fake_quickstart: list[str],
+                                                                   monkeypatch) -> None:
+    """The first variant failed, so the seed may have no demonstrations yet: the next collects them and the one after
+    waits for it (two quick starts never collect into one folder)."""
+    monkeypatch.setenv("FAKE_SLEEP", "2")
+    out = tmp_path / "exp"
+    failing, *runs = [Variant(wrist=True, proprio=True)] + [Variant(wrist=True, train_seed=s) for s in (8, 9)]
+    records = experiments.run_experiments(out, [failing, *runs], [100], "validation", fake_quickstart,
+                                          measure=_Timing(), jobs=3)
+    assert [r["status"] for r in records] == ["failed", "ok", "ok"]
+    (b1, e1, _), (b2, e2, _) = [json.loads((out / "seed100" / f"ran_{v.name}.json").read_text()) for v in runs]
+    assert e1 <= b2 or e2 <= b1  # one after the other
 
 
 def test_stopping_a_parallel_runner_takes_every_running_quick_start_down(tmp_path: Path,

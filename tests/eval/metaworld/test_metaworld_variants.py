@@ -43,6 +43,26 @@ def test_names_and_flags() -> None:
     assert peak.train_args()[-2:] == ["--vla.learning_rate", "0.0005"] and peak.head_label.endswith("peak lr 0.0005")
     assert "learning" not in " ".join(default.train_args() + default.quickstart_args())
     assert Variant(learning_rate=2e-5, lr_schedule="constant", ema=True).name == "metaworld-lr2e-05-constant-lr-ema"
+    rerun = Variant("l1", 8, 4, wrist=True, train_seed=8)
+    assert (rerun.name, rerun.run_name) == ("metaworld-l1-k8-x4-wrist-ts8", "metaworld-l1-k8-wrist-ts8")
+    assert rerun.quickstart_args()[-2:] == ["--train-seed", "8"] and rerun.train_args()[-2:] == ["--seed", "8"]
+    assert rerun.head_label.endswith("trainer seed 8") and "--seed" not in default.train_args()
+    assert Variant(train_seed=0).name == "metaworld-ts0"  # seed 0 is a seed, not "the default"
+    half = Variant("l1", 8, 4, wrist=True, batch_size=16, train_seed=8)
+    assert (half.name, half.run_name) == ("metaworld-l1-k8-x4-wrist-b16-ts8", "metaworld-l1-k8-wrist-b16-ts8")
+    assert half.quickstart_args()[-4:] == ["--train-seed", "8", "--batch-size", "16"]
+    assert half.train_args()[-8:] == ["--vla.global_batch_size", "16", "--vla.per_device_batch_size", "16",
+                                      "--vla.max_steps", "5000", "--vla.warmup_steps", "200"]  # the recipe's samples
+    assert half.head_label == "l1 K=8, execute 4, batch 16, trainer seed 8"
+
+
+def test_the_recipe_constants_are_the_registered_recipes() -> None:
+    from prismatic.conf.vla import VLAConfig
+    from prismatic.eval.metaworld.variants import RECIPE_BATCH, RECIPE_STEPS, RECIPE_WARMUP
+
+    recipe = VLAConfig.named("tiny+mx-metaworld")
+    assert (recipe.global_batch_size, recipe.per_device_batch_size, recipe.max_steps, recipe.warmup_steps) == (
+        RECIPE_BATCH, RECIPE_BATCH, RECIPE_STEPS, RECIPE_WARMUP)
 
 
 @pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
@@ -51,7 +71,11 @@ def test_names_and_flags() -> None:
                                      Variant(image_aug=True), Variant("l1", 8, 4, True, False, "constant", True),
                                      Variant("l1", 8, 4, True, ema=True), Variant(image_aug=True, ema=True),
                                      Variant("l1", 8, 4, True, learning_rate=5e-4),
-                                     Variant(image_aug=True, lr_schedule="constant", learning_rate=3e-5, ema=True)])
+                                     Variant(image_aug=True, lr_schedule="constant", learning_rate=3e-5, ema=True),
+                                     Variant("l1", 8, 4, True, train_seed=9),
+                                     Variant(proprio=True, learning_rate=5e-4, ema=True, train_seed=12),
+                                     Variant("l1", 8, 4, True, batch_size=16),
+                                     Variant(image_aug=True, batch_size=64, learning_rate=2e-3, train_seed=1)])
 def test_names_read_back(variant: Variant) -> None:
     assert Variant.parse(variant.name) == variant
     assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
@@ -68,3 +92,7 @@ def test_bad_names_and_settings_say_what_is_wrong() -> None:
         Variant(lr_schedule="linear")
     with pytest.raises(ValueError, match="peak learning rate must be > 0"):
         Variant(learning_rate=-1e-3)
+    with pytest.raises(ValueError, match="batch must divide the recipe's 3200 warm-up samples"):
+        Variant(batch_size=24)
+    with pytest.raises(ValueError, match="trainer's seed must be >= 0"):
+        Variant(train_seed=-1)
