@@ -29,6 +29,7 @@ resumes. ``--quick`` is the plumbing check CI runs: a few training steps, two ep
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import os
 import socket
@@ -135,6 +136,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int | Mapping[str, int],
                            seed: int, action_noise: float = 0.0) -> Optional[float]:
     """Collect the demonstrations unless this version of them is there; returns the minutes spent (``None``: reused).
+
+    Holds ``DATA_DIR/.collection.lock`` throughout, so quick starts of several variants started at once on one
+    ``--out`` (the experiment runner's jobs) collect once: the others wait, then reuse what the first wrote.
+    """
+    data_dir.mkdir(parents=True, exist_ok=True)
+    with open(data_dir / ".collection.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"[1/4] waiting for another quick start that is collecting into {data_dir}")
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        return _collect_demonstrations(data_dir, tasks, episodes_per_task, seed, action_noise)
+
+
+def _collect_demonstrations(data_dir: Path, tasks: list[str], episodes_per_task: int | Mapping[str, int],
+                            seed: int, action_noise: float = 0.0) -> Optional[float]:
+    """:func:`collect_demonstrations` under its lock.
 
     ``DATA_DIR/collection.json`` records the seed, the count per task and, when not 0, the action noise; reusing
     demonstrations of another seed, other counts or another noise is refused (data collected before that file

@@ -145,6 +145,21 @@ def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_count
         quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
 
 
+def test_two_quick_starts_on_one_folder_collect_once(tmp_path) -> None:
+    """Variants of one seed started at once (the experiment runner's jobs): one collects, the other waits for it on
+    the folder's lock and reuses the demonstrations instead of writing the same dataset beside it."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from repo_scripts import load_script
+
+    quickstart = load_script("vla_scripts/quickstart.py")
+    data = tmp_path / "data"
+    with ThreadPoolExecutor(2) as pool:
+        minutes = list(pool.map(lambda _: quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3), range(2)))
+    assert sorted(m is None for m in minutes) == [False, True]  # one collected, one reused
+    assert json.loads((data / "collection.json").read_text()) == {"seed": 3, "episodes": {"reach-v3": 1}}
+
+
 def test_the_peak_learning_rate_is_part_of_the_variant() -> None:
     from repo_scripts import load_script
 

@@ -20,10 +20,10 @@ is recorded with the tail of its log and the runner goes on with the next; the n
 of quick-start settings (so ``--quick`` numbers never land in a table of full runs). After every (variant, seed)
 the table ``OUT/table_<phase>.md`` is rewritten from the records, so it is current even while the runner works.
 
-With ``jobs > 1`` that many quick starts run at once: first the first variant of every seed (which collects the
-seed's demonstrations), then the seeds' other variants as workers free up, each on the demonstrations already there
-(one at a time per seed if its first variant failed, so that no two quick starts collect into one folder); so three
-trainer seeds of one recipe on one seed (``-ts8``, ``-ts9``, ``-ts10``) run side by side. Every quick start gets
+With ``jobs > 1`` that many quick starts run at once: first the first variant of every seed, then the seeds' other
+variants as workers free up. Variants of one seed may run side by side (three trainer seeds of one recipe,
+``-ts8``, ``-ts9``, ``-ts10``): the quick start collects a folder's demonstrations under a lock, so one of them
+collects and the others wait for it and reuse them. Every quick start gets
 ``cores / jobs`` torch threads (``OMP_NUM_THREADS``) unless the caller set it: on 2 cores, three runs as three
 one-thread processes keep both cores busy through the phases a single run leaves half idle (collection,
 evaluation), at the price of slower single runs.
@@ -295,27 +295,6 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
             write_table(out, phase, variants, seeds)
         return record
 
-    # The first variant of a seed collects its demonstrations; the others start once it is done and reuse them,
-    # one at a time if it failed (so that two quick starts never collect into one folder).
-    first_done = {seed: threading.Event() for seed in seeds}
-    first_ok: dict[int, bool] = {}
-    seed_locks = {seed: threading.Lock() for seed in seeds}
-
-    def run_first(seed: int) -> Optional[dict[str, Any]]:
-        try:
-            record = run_pair(variants[0], seed)
-            first_ok[seed] = record is not None and record["status"] == "ok"
-            return record
-        finally:
-            first_done[seed].set()
-
-    def run_other(variant: Variant, seed: int) -> Optional[dict[str, Any]]:
-        first_done[seed].wait()
-        if first_ok.get(seed):
-            return run_pair(variant, seed)
-        with seed_locks[seed]:
-            return run_pair(variant, seed)
-
     with _exclusive(out), _sigterm_as_exit():
         _check_settings(out, quickstart_args)
         log(f"{phase}: {len(variants)} variant(s) x seeds {list(seeds)} in {out}"
@@ -325,9 +304,9 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
             done = [run_pair(variant, seed) for seed in seeds for variant in variants]
         else:
             pool = ThreadPoolExecutor(max_workers=jobs)
-            try:  # every seed's first variant is queued before any other, so no worker waits on a queued task
-                futures = {(seed, variants[0].name): pool.submit(run_first, seed) for seed in seeds}
-                futures |= {(seed, v.name): pool.submit(run_other, v, seed) for seed in seeds for v in variants[1:]}
+            try:  # every seed's first variant before the seeds' others: the seeds' collections start first
+                order = [(seed, variants[0]) for seed in seeds] + [(s, v) for s in seeds for v in variants[1:]]
+                futures = {(seed, v.name): pool.submit(run_pair, v, seed) for seed, v in order}
                 done = [futures[seed, v.name].result() for seed in seeds for v in variants]
             except BaseException:  # stopped: no new quick starts, and the running ones go down with the runner
                 stop.set()

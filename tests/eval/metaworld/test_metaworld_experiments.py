@@ -165,10 +165,9 @@ def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_q
         experiments.run_experiments(out, [Variant()], [0], "test", fake_quickstart, measure=_Timing(), jobs=0)
 
 
-def test_a_seeds_other_variants_run_at_once_after_its_first(tmp_path: Path, fake_quickstart: list[str],
-                                                             monkeypatch) -> None:
-    """Three trainer seeds of one recipe on one goal seed: the first (which collects the demonstrations) runs alone,
-    then the other two side by side; a variant given twice runs once."""
+def test_a_seeds_variants_run_side_by_side(tmp_path: Path, fake_quickstart: list[str], monkeypatch) -> None:
+    """Three trainer seeds of one recipe on one goal seed run at once (the quick start collects under a lock,
+    tests/vla_scripts/test_quickstart.py); a variant given twice runs once."""
     monkeypatch.setenv("FAKE_SLEEP", "2")
     out = tmp_path / "exp"
     runs = [Variant("l1", 8, 4, wrist=True, train_seed=s) for s in (8, 9, 10)]
@@ -177,24 +176,9 @@ def test_a_seeds_other_variants_run_at_once_after_its_first(tmp_path: Path, fake
     assert [(r["variant"], r["status"]) for r in records] == [(v.name, "ok") for v in runs]
     assert [v.name for v in runs] == [f"metaworld-l1-k8-x4-wrist-ts{s}" for s in (8, 9, 10)]
     assert sorted(call.split("--train-seed ")[1].split()[0] for call in _calls(out)) == ["10", "8", "9"]
-    first, *others = [json.loads((out / "seed102" / f"ran_{v.name}.json").read_text()) for v in runs]
-    assert all(begin >= first[1] for begin, *_ in others)  # after the first had finished
-    assert max(b for b, *_ in others) < min(e for _, e, _ in others)  # and with each other
+    spans = [json.loads((out / "seed102" / f"ran_{v.name}.json").read_text()) for v in runs]
+    assert max(b for b, *_ in spans) < min(e for _, e, _ in spans)  # all three at once
     assert "trainer seed 9" in (out / "table_validation.md").read_text()
-
-
-def test_after_a_failed_first_variant_the_others_run_one_at_a_time(tmp_path: Path, fake_quickstart: list[str],
-                                                                   monkeypatch) -> None:
-    """The first variant failed, so the seed may have no demonstrations yet: the next collects them and the one after
-    waits for it (two quick starts never collect into one folder)."""
-    monkeypatch.setenv("FAKE_SLEEP", "2")
-    out = tmp_path / "exp"
-    failing, *runs = [Variant(wrist=True, proprio=True)] + [Variant(wrist=True, train_seed=s) for s in (8, 9)]
-    records = experiments.run_experiments(out, [failing, *runs], [100], "validation", fake_quickstart,
-                                          measure=_Timing(), jobs=3)
-    assert [r["status"] for r in records] == ["failed", "ok", "ok"]
-    (b1, e1, _), (b2, e2, _) = [json.loads((out / "seed100" / f"ran_{v.name}.json").read_text()) for v in runs]
-    assert e1 <= b2 or e2 <= b1  # one after the other
 
 
 def test_stopping_a_parallel_runner_takes_every_running_quick_start_down(tmp_path: Path,
