@@ -21,6 +21,10 @@
     # demonstrations that show the expert recovering from noise in its actions (DART), likewise in its own folder
     python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist ...
         ... --seeds 100,101,102 --action-noise 0.3 --jobs 3 --out mw_dart
+    # one recipe trained with three trainer seeds on one seed's demonstrations, the three at once
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist-b16-ts8 ...
+        ... --variant metaworld-l1-k8-x4-wrist-b16-ts9 --variant metaworld-l1-k8-x4-wrist-b16-ts10 --seeds 102 ...
+        ... --jobs 3 --out mw_b16
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 
