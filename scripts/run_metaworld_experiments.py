@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="demonstrations executed with this std of xyz action noise, the expert's own actions "
                              "recorded (quickstart.py --action-noise); recorded in OUT likewise")
     parser.add_argument("--jobs", type=int, default=1,
-                        help="quick starts run at once (each seed's first variant, then its others on its demos), "
-                             "each with cores/jobs torch threads (default 1)")
+                        help="quick starts run at once (every seed's first variant first), each with cores/jobs "
+                             "torch threads (default 1)")
     parser.add_argument("--timeout-hours", type=float, default=DEFAULT_TIMEOUT_H,
                         help="a quick start running longer is killed and recorded as failed")
     args = parser.parse_args(argv)

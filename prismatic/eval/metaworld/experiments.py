@@ -23,10 +23,9 @@ the table ``OUT/table_<phase>.md`` is rewritten from the records, so it is curre
 With ``jobs > 1`` that many quick starts run at once: first the first variant of every seed, then the seeds' other
 variants as workers free up. Variants of one seed may run side by side (three trainer seeds of one recipe,
 ``-ts8``, ``-ts9``, ``-ts10``): the quick start collects a folder's demonstrations under a lock, so one of them
-collects and the others wait for it and reuse them. Every quick start gets
-``cores / jobs`` torch threads (``OMP_NUM_THREADS``) unless the caller set it: on 2 cores, three runs as three
-one-thread processes keep both cores busy through the phases a single run leaves half idle (collection,
-evaluation), at the price of slower single runs.
+collects and the others wait for it and reuse them. Every quick start gets ``cores / jobs`` torch threads
+(``OMP_NUM_THREADS``) unless the caller set it: on 2 cores, three runs as three one-thread processes keep both cores
+busy through the phases a single run leaves half idle (collection, evaluation), at the price of slower single runs.
 
 Phases follow the seed protocol of ``docs/results.md``: ``validation`` runs on seeds 100-102 only (every choice
 is made there; one seed per variant is the default), ``test`` on seeds 0-2 only (the chosen configuration, reported

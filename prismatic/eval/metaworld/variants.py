@@ -86,7 +86,7 @@ class Variant:
         if self.learning_rate is not None and not self.learning_rate > 0:
             raise ValueError(f"the peak learning rate must be > 0, got {self.learning_rate}")
         if self.batch_size is not None and not (self.batch_size > 0 and WARMUP_SAMPLES % self.batch_size == 0):
-            raise ValueError(f"the batch must divide the recipe's {RECIPE_BATCH * RECIPE_WARMUP} warm-up samples "
+            raise ValueError(f"the batch must divide the recipe's {WARMUP_SAMPLES} warm-up samples "
                              f"(so the steps scale exactly), got {self.batch_size}")
         if self.train_seed is not None and self.train_seed < 0:
             raise ValueError(f"the trainer's seed must be >= 0, got {self.train_seed}")
