@@ -92,6 +92,8 @@ class Variant:
             raise ValueError(f"the trainer's seed must be >= 0, got {self.train_seed}")
         if self.execute_steps == self.chunk:  # all of each chunk: the default, one name for both spellings
             object.__setattr__(self, "execute_steps", None)
+        if self.batch_size == RECIPE_BATCH:  # the recipe's batch: likewise
+            object.__setattr__(self, "batch_size", None)
 
     @property
     def _head_part(self) -> str:

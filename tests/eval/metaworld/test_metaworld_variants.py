@@ -54,6 +54,7 @@ def test_names_and_flags() -> None:
     assert half.train_args()[-8:] == ["--vla.global_batch_size", "16", "--vla.per_device_batch_size", "16",
                                       "--vla.max_steps", "5000", "--vla.warmup_steps", "200"]  # the recipe's samples
     assert half.head_label == "l1 K=8, execute 4, batch 16, trainer seed 8"
+    assert Variant(batch_size=32) == Variant() and Variant(batch_size=32).name == "metaworld"  # the recipe's batch
 
 
 def test_the_recipe_constants_are_the_registered_recipes() -> None:
