@@ -252,6 +252,7 @@ def baselines(out: Path, tasks: list[str], episodes: int, max_steps: Optional[in
     when it was written for the same tasks, episodes, step limit and seed (they do not depend on the VLA)."""
     from prismatic.eval.metaworld.evaluate import evaluate
     from prismatic.eval.metaworld.experts import ExpertPolicy, RandomPolicy
+    from prismatic.vla.datasets.statistics_file import write_json_atomic
 
     key = {"tasks": tasks, "episodes": episodes, "max_steps": max_steps, "seed": seed}
     path = out / "baselines.json"
@@ -263,16 +264,8 @@ def baselines(out: Path, tasks: list[str], episodes: int, max_steps: Optional[in
     print("[4/4] baselines: the scripted expert and a random policy")
     results = {"expert": evaluate(ExpertPolicy(), tasks, episodes, max_steps, seed=seed, progress=False),
                "random": evaluate(RandomPolicy(seed), tasks, episodes, max_steps, seed=seed, progress=False)}
-    write_atomically(path, json.dumps({"key": key, "results": results}, indent=2) + "\n")
+    write_json_atomic(path, {"key": key, "results": results})  # variants of this seed may run beside this one
     return results
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """Write through a temporary file of this process, then rename: other variants of the seed may run beside this
-    one (the experiment runner's jobs) and read or write the same file (baselines.json, results.json)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def _free_port() -> int:
@@ -323,6 +316,7 @@ def main(argv: list[str] | None = None) -> dict:
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
     from prismatic.eval.policies import InProcessPolicy, RemotePolicy
     from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.vla.datasets.statistics_file import write_json_atomic
 
     server = None
     if args.serve and not args.policy_url:
@@ -385,9 +379,8 @@ def main(argv: list[str] | None = None) -> dict:
                      "train_steps": args.train_steps, "eval_max_steps": args.eval_max_steps, "quick": args.quick},
     }
     results["end_to_end_minutes"] = (time.perf_counter() - start) / 60
-    text = json.dumps(results, indent=2) + "\n"
-    write_atomically(out / f"results_{variant.name}.json", text)
-    write_atomically(out / "results.json", text)  # the latest run's, where the first release wrote it
+    write_json_atomic(out / f"results_{variant.name}.json", results)
+    write_json_atomic(out / "results.json", results)  # the latest run's, where the first release wrote it
     print()
     print(format_results_table({f"tiny VLA ({variant.name})": vla, "scripted expert": base["expert"],
                                 "random": base["random"]}))
