@@ -252,7 +252,7 @@ def baselines(out: Path, tasks: list[str], episodes: int, max_steps: Optional[in
     when it was written for the same tasks, episodes, step limit and seed (they do not depend on the VLA)."""
     from prismatic.eval.metaworld.evaluate import evaluate
     from prismatic.eval.metaworld.experts import ExpertPolicy, RandomPolicy
-    from prismatic.vla.datasets.statistics_file import write_json_atomic
+    from prismatic.util.jsonable import write_json_atomic
 
     key = {"tasks": tasks, "episodes": episodes, "max_steps": max_steps, "seed": seed}
     path = out / "baselines.json"
@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> dict:
     from prismatic.eval.metaworld.evaluate import evaluate, format_results_table, plot_training_curves
     from prismatic.eval.policies import InProcessPolicy, RemotePolicy
     from prismatic.models.checkpoint import load_checkpoint
-    from prismatic.vla.datasets.statistics_file import write_json_atomic
+    from prismatic.util.jsonable import write_json_atomic
 
     server = None
     if args.serve and not args.policy_url:

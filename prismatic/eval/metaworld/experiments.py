@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
 from prismatic.eval.metaworld.variants import Variant
+from prismatic.util.jsonable import write_json_atomic
 
 VALIDATION_SEEDS = (100, 101, 102)
 TEST_SEEDS = (0, 1, 2)
@@ -203,13 +204,6 @@ def _tail(path: Path, chars: int = LOG_TAIL_CHARS) -> str:
         return ""
 
 
-def _write_json(path: Path, data: Mapping[str, Any]) -> None:
-    """Write atomically (a record is never half-written, even if the runner is killed mid-write)."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
-
-
 def record_path(out: Path, variant: Variant, seed: int) -> Path:
     return out / "records" / f"{variant.name}_seed{seed}.json"
 
@@ -233,7 +227,7 @@ def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequ
         record.update(status="failed", stage=stage, error=error, log_tail=_tail(log_path),
                       wall_minutes=(time.perf_counter() - start) / 60,
                       finished_at=datetime.datetime.now().isoformat(timespec="seconds"))
-        _write_json(record_path(out, variant, seed), record)
+        write_json_atomic(record_path(out, variant, seed), record)
         log(f"FAILED {variant.name} seed {seed} ({stage}): {error}; see {log_path}")
         return record
 
@@ -254,7 +248,7 @@ def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequ
         return failed("speed", f"{type(e).__name__}: {str(e)[-LOG_TAIL_CHARS:]}")
     record.update(status="ok", results=results, speed=speed, wall_minutes=(time.perf_counter() - start) / 60,
                   finished_at=datetime.datetime.now().isoformat(timespec="seconds"))
-    _write_json(record_path(out, variant, seed), record)
+    write_json_atomic(record_path(out, variant, seed), record)
     log(f"done {variant.name} seed {seed}: mean success {results['mean_success_rate']:.0%}, "
         f"{results['train_minutes']:.1f} training minutes")
     return record

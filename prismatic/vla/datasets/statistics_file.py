@@ -1,5 +1,6 @@
-"""The ``dataset_statistics.json`` file (SPEC §3), without TensorFlow: atomic writes, loading, merging per dataset,
-selecting a dataset's entry, and the default action normalization mask the pipeline writes into it.
+"""The ``dataset_statistics.json`` file (SPEC §3), without TensorFlow: writing it (atomically, through
+:func:`prismatic.util.jsonable.write_json_atomic`), loading, merging per dataset, selecting a dataset's entry, and
+the default action normalization mask the pipeline writes into it.
 
 The normalization formulas that read these statistics are :mod:`prismatic.vla.normalization` (shared with the
 model's ``predict_action``); the tf.data pipeline applies the same formulas in the graph
@@ -12,12 +13,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from prismatic.util.jsonable import to_jsonable
+from prismatic.util.jsonable import to_jsonable, write_json_atomic
 from prismatic.vla.normalization import resolve_unnorm_key
 
 STATISTICS_FILENAME = "dataset_statistics.json"
@@ -56,24 +56,6 @@ def default_action_mask(action_dim: int, action_encoding: int | None = None) -> 
 def select_statistics(norm_stats: Mapping[str, Any], unnorm_key: str | None = None) -> dict[str, Any]:
     """One dataset's statistics; ``unnorm_key=None`` is allowed only when there is exactly one (SPEC §3)."""
     return dict(norm_stats[resolve_unnorm_key(norm_stats, unnorm_key)])
-
-
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
-    """Write JSON to ``path`` through a temporary file in the same folder and ``os.replace`` (never half-written)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(to_jsonable(obj), f, indent=2)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def load_dataset_statistics(path: str | os.PathLike) -> dict[str, Any]:

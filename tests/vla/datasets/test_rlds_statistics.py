@@ -1,8 +1,7 @@
-"""Statistics (equal to numpy's, cached under a key that tracks data + transform, atomic files) and normalization."""
+"""Statistics (equal to numpy's, cached under a key that tracks data + transform, atomic files through prismatic.util.jsonable) and normalization."""
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -15,7 +14,6 @@ from prismatic.vla.datasets.statistics_file import (
     load_dataset_statistics,
     save_dataset_statistics,
     select_statistics,
-    write_json_atomic,
 )
 from prismatic.vla.normalization import NormalizationType, normalize
 from prismatic.vla.normalization import unnormalize_actions as unnormalize
@@ -84,15 +82,6 @@ def test_statistics_are_cached_and_the_key_tracks_data_and_transform(mix_data_di
     write_rlds_dataset([mix_episode("tiny_mix_a", e) for e in range(3)], other_dir, "tiny_mix_a")
     other = reader.load_builder("tiny_mix_a", other_dir)
     assert statistics.statistics_cache_key(other, MIX_CONFIG, identity, True) != key
-
-
-def test_write_json_atomic_never_leaves_a_partial_file(tmp_path: Path) -> None:
-    path = tmp_path / "stats.json"
-    write_json_atomic(path, {"a": [1.0, 2.0]})
-    with pytest.raises(TypeError):
-        write_json_atomic(path, {"a": object()})  # fails mid-dump
-    assert json.loads(path.read_text()) == {"a": [1.0, 2.0]}
-    assert [p.name for p in tmp_path.iterdir()] == ["stats.json"]
 
 
 @pytest.mark.parametrize("norm_type", list(NormalizationType))

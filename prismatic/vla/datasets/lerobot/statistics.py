@@ -26,7 +26,8 @@ import numpy as np
 from prismatic.vla.datasets.lerobot.config import identity_transform
 from prismatic.vla.datasets.lerobot.meta import LeRobotFormatError
 from prismatic.vla.datasets.lerobot.reader import LeRobotSource, read_standardized_trajectories
-from prismatic.vla.datasets.statistics_file import default_action_mask, write_json_atomic
+from prismatic.util.jsonable import write_json_atomic
+from prismatic.vla.datasets.statistics_file import default_action_mask
 from prismatic.vla.datasets.rlds import statistics as rlds_statistics
 
 _log = logging.getLogger(__name__)

@@ -31,7 +31,8 @@ import numpy as np
 import tensorflow_datasets as tfds
 
 from prismatic.util.progress import progress_bar
-from prismatic.vla.datasets.statistics_file import default_action_mask, write_json_atomic
+from prismatic.util.jsonable import write_json_atomic
+from prismatic.vla.datasets.statistics_file import default_action_mask
 from prismatic.vla.normalization import NormalizationType
 from prismatic.vla.datasets.rlds import reader
 from prismatic.vla.datasets.rlds.tf_setup import graph_fn, tf
