@@ -2,8 +2,9 @@
 
     # validation: heads {tokens K=1, l1 K=8 executing 4} x inputs {third-person, +wrist, +wrist +proprio}, seed 100
     python scripts/run_metaworld_experiments.py --phase validation --out mw_experiments
-    # test: the chosen variant on seeds 0, 1, 2
-    python scripts/run_metaworld_experiments.py --phase test --variant metaworld-l1-k8-x4-wrist --out mw_experiments
+    # test: the chosen variant (the quick start's default) on seeds 0, 1, 2
+    python scripts/run_metaworld_experiments.py --phase test --variant metaworld-tokens-parallel-k8-x4-wrist ...
+        ... --out mw_experiments
     # the same, the three seeds at once (one torch thread each on 2 cores)
     python scripts/run_metaworld_experiments.py --phase test --variant metaworld-wrist --jobs 3 --out mw_experiments
     # longer training on the three validation seeds, in its own folder (the steps are part of OUT's settings)
@@ -25,6 +26,9 @@
     python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-l1-k8-x4-wrist-b16-ts8 ...
         ... --variant metaworld-l1-k8-x4-wrist-b16-ts9 --variant metaworld-l1-k8-x4-wrist-b16-ts10 --seeds 102 ...
         ... --jobs 3 --out mw_b16
+    # the parallel token head (the default since), likewise
+    python scripts/run_metaworld_experiments.py --phase validation --variant metaworld-tokens-parallel-k8-x4-wrist-ts8 ...
+        ... --variant metaworld-tokens-parallel-k8-x4-wrist-ts9 ... --seeds 102 --jobs 3 --out mw_tp
     # the plumbing, in minutes: 4 demonstrations, 3 training steps, 2 episodes per task
     python scripts/run_metaworld_experiments.py --phase validation --quick --out /tmp/mw_quick
 

@@ -1,7 +1,7 @@
 """The main job on its embedded tiny default: a tiny VLA learns Meta-World tasks from pixels and language.
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
-        [--head tokens|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
+        [--head tokens|tokens-parallel|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
         [--episodes-per-task N] [--task-episodes TASK=N ...] [--action-noise SIGMA]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
@@ -14,9 +14,11 @@
    training curves (``OUT/training_curves_<run>.png``) and rollout GIFs (``OUT/videos/<variant>/``).
 
 The variant (:mod:`prismatic.eval.metaworld.variants`) names the run and its outputs. The default, chosen on
-validation seeds (docs/results.md), is the l1 head on 8-step chunks, 4 executed per query, with the wrist camera:
-it trains ``runs/metaworld-l1-k8-wrist`` (``--vla.action_head l1 --vla.action_chunk 8 --vla.camera_views
-'[primary, wrist]'``) and writes ``results_metaworld-l1-k8-x4-wrist.json``. The first release's configuration
+validation seeds (docs/results.md), is the parallel token head on 8-step chunks, 4 executed per query, with the
+wrist camera: it trains ``runs/metaworld-tokens-parallel-k8-wrist`` (``--vla.action_head tokens-parallel
+--vla.action_chunk 8 --vla.camera_views '[primary, wrist]'``) and writes
+``results_metaworld-tokens-parallel-k8-x4-wrist.json``; ``--head l1`` trains the previous default, the l1 head on
+the same chunks. The first release's configuration
 (tokens head, K=1, third-person camera: ``--head tokens --action-chunk 1 --no-wrist``) is ``metaworld`` and keeps
 that release's output paths (``runs/metaworld``, ``training_curves.png``, ``videos/``). Variants on one ``--out``
 share the demonstrations and the held-out goals without overwriting each other's results.

@@ -1,4 +1,5 @@
-# The quick start's training run (vla_scripts/quickstart.py step 2) in its default configuration: the tiny fused
+# The quick start's training run (vla_scripts/quickstart.py step 2) in its default configuration of 2026-12-22 to
+# 2026-12-24 (`quickstart.py --head l1`; the default since: metaworld-tokens-parallel-k8-wrist.yaml): the tiny fused
 # VLA with the l1 head on 8-step action chunks, seeing the third-person and the wrist (gripperPOV) cameras; 2,500
 # steps of 32 with a cosine learning-rate decay, about 27 min on 2 CPU cores. The quick start evaluates it executing
 # 4 actions of each chunk (`--execute-steps 4`, an evaluation setting, not part of the model).

@@ -131,7 +131,11 @@ register_vla("tiny+lora-tiny-bridge", parent="tiny+mx-tiny-bridge", stage="lora"
 register_vla("tiny+mx-metaworld", parent="tiny+mx-tiny-bridge", data_mix="metaworld_mt", global_batch_size=32,
              per_device_batch_size=32, learning_rate=1e-3, lr_schedule="linear-warmup+cosine-decay", warmup_steps=100,
              shuffle_buffer_size=20_000, max_steps=2500)
-# The quick start's default since the validation runs of docs/results.md (seeds 100-102): the same recipe with the
-# l1 head on 8-step chunks and the wrist camera (`quickstart.py` with no head flags; it executes 4 of each chunk).
+# The quick start's default from 2026-12-22 to 2026-12-24 (docs/results.md, validation seeds 100-102): the same
+# recipe with the l1 head on 8-step chunks and the wrist camera (`quickstart.py --head l1`; it executes 4 of each).
 register_vla("tiny+mx-metaworld-l1-k8-wrist", parent="tiny+mx-metaworld", action_head="l1", action_chunk=8,
              camera_views=("primary", "wrist"))
+# The quick start's default since 2026-12-24 (docs/results.md, validation seed 102 over trainer seeds 8-10): the
+# parallel token head on the same chunks and cameras (`quickstart.py` with no head flags; it executes 4 of each).
+register_vla("tiny+mx-metaworld-tokens-parallel-k8-wrist", parent="tiny+mx-metaworld",
+             action_head="tokens-parallel", action_chunk=8, camera_views=("primary", "wrist"))

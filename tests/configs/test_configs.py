@@ -44,6 +44,7 @@ PROMISED = {
     "tiny+mx-tiny-mix": "tiny/tiny-mix.yaml",
     "tiny+mx-metaworld": "tiny/metaworld.yaml",
     "tiny+mx-metaworld-l1-k8-wrist": "tiny/metaworld-l1-k8-wrist.yaml",
+    "tiny+mx-metaworld-tokens-parallel-k8-wrist": "tiny/metaworld-tokens-parallel-k8-wrist.yaml",
 }
 
 
@@ -162,13 +163,14 @@ def test_quickstart_default_is_the_named_config() -> None:
 
     via_quickstart = draccus.parse(TrainConfig, args=["--vla.type", "tiny+mx-metaworld",
                                                       *QUICKSTART_DEFAULT.train_args()]).vla
-    named = VLAConfig.named("tiny+mx-metaworld-l1-k8-wrist")
+    named = VLAConfig.named("tiny+mx-metaworld-tokens-parallel-k8-wrist")
     assert dataclasses.asdict(via_quickstart) | {"vla_id": named.vla_id} == dataclasses.asdict(named)
-    assert (named.action_head, named.action_chunk, named.camera_views) == ("l1", 8, ("primary", "wrist"))
+    assert (named.action_head, named.action_chunk, named.camera_views) == ("tokens-parallel", 8, ("primary", "wrist"))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("recipe", ["tiny/metaworld.yaml", "tiny/metaworld-l1-k8-wrist.yaml"])
+@pytest.mark.parametrize("recipe", ["tiny/metaworld.yaml", "tiny/metaworld-l1-k8-wrist.yaml",
+                                    "tiny/metaworld-tokens-parallel-k8-wrist.yaml"])
 def test_metaworld_file_trains_two_steps(tmp_path: Path, recipe: str) -> None:
     from prismatic.eval.metaworld.dataset import write_dataset
     from prismatic.eval.metaworld.experts import expert_episodes

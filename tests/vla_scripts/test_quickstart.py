@@ -19,19 +19,19 @@ def test_quickstart_quick_through_the_server(tmp_path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     results = json.loads((out / "results.json").read_text())
-    assert results == json.loads((out / "results_metaworld-l1-k8-x4-wrist.json").read_text())
+    assert results == json.loads((out / "results_metaworld-tokens-parallel-k8-x4-wrist.json").read_text())
     assert set(results["tasks"]) == {"reach-v3", "drawer-open-v3"}
     assert all(r["episodes"] == 2 and 0.0 <= r["success_rate"] <= 1.0 for r in results["tasks"].values())
     assert 0.0 <= results["mean_success_rate"] <= 1.0 and results["train_minutes"] > 0
     assert results["policy"].startswith("policy server") and results["center_crop"] is False
     assert results["baselines"]["random"]["mean_success_rate"] <= results["baselines"]["expert"]["mean_success_rate"]
-    # the default variant: the l1 head on 8-step chunks, 4 executed per query, with the wrist camera
-    assert (results["head"], results["action_chunk"], results["execute_steps"]) == ("l1", 8, 4)
+    # the default variant: the parallel token head on 8-step chunks, 4 executed per query, with the wrist camera
+    assert (results["head"], results["action_chunk"], results["execute_steps"]) == ("tokens-parallel", 8, 4)
     assert results["inputs"] == ["primary", "wrist"]
-    config = json.loads((out / "runs/metaworld-l1-k8-wrist/hf/config.json").read_text())
-    assert (config["action_head"], config["action_chunk"], config["num_images_in_input"]) == ("l1", 8, 2)
-    assert (out / "training_curves_metaworld-l1-k8-wrist.png").stat().st_size > 0
-    assert list((out / "videos/metaworld-l1-k8-x4-wrist").glob("*.gif"))
+    config = json.loads((out / "runs/metaworld-tokens-parallel-k8-wrist/hf/config.json").read_text())
+    assert (config["action_head"], config["action_chunk"], config["num_images_in_input"]) == ("tokens-parallel", 8, 2)
+    assert (out / "training_curves_metaworld-tokens-parallel-k8-wrist.png").stat().st_size > 0
+    assert list((out / "videos/metaworld-tokens-parallel-k8-x4-wrist").glob("*.gif"))
     assert "| **mean** |" in proc.stdout
 
 
@@ -166,7 +166,7 @@ def test_the_peak_learning_rate_is_part_of_the_variant() -> None:
     quickstart = load_script("vla_scripts/quickstart.py")
     assert quickstart.parse_args([]).variant.learning_rate is None  # the recipe's 1e-3
     variant = quickstart.parse_args(["--learning-rate", "5e-4"]).variant
-    assert variant.learning_rate == 5e-4 and variant.name == "metaworld-l1-k8-x4-wrist-lr0.0005"
+    assert variant.learning_rate == 5e-4 and variant.name == "metaworld-tokens-parallel-k8-x4-wrist-lr0.0005"
     assert variant.train_args()[-2:] == ["--vla.learning_rate", "0.0005"]
     with pytest.raises(SystemExit):
         quickstart.parse_args(["--learning-rate", "0"])
@@ -178,7 +178,7 @@ def test_the_trainer_seed_is_part_of_the_variant() -> None:
     quickstart = load_script("vla_scripts/quickstart.py")
     assert quickstart.parse_args([]).variant.train_seed is None  # the trainer's own default
     variant = quickstart.parse_args(["--train-seed", "9"]).variant
-    assert variant.train_seed == 9 and variant.name == "metaworld-l1-k8-x4-wrist-ts9"
+    assert variant.train_seed == 9 and variant.name == "metaworld-tokens-parallel-k8-x4-wrist-ts9"
     assert variant.train_args()[-2:] == ["--seed", "9"]
     with pytest.raises(SystemExit):
         quickstart.parse_args(["--train-seed", "-2"])
@@ -189,7 +189,7 @@ def test_the_batch_is_part_of_the_variant() -> None:
 
     quickstart = load_script("vla_scripts/quickstart.py")
     variant = quickstart.parse_args(["--batch-size", "16"]).variant
-    assert variant.batch_size == 16 and variant.name == "metaworld-l1-k8-x4-wrist-b16"
+    assert variant.batch_size == 16 and variant.name == "metaworld-tokens-parallel-k8-x4-wrist-b16"
     assert "--vla.max_steps" in variant.train_args()
     with pytest.raises(SystemExit):
         quickstart.parse_args(["--batch-size", "30"])

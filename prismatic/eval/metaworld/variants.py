@@ -208,7 +208,8 @@ class Variant:
                    batch_size=int(match["batch"]) if match["batch"] else None)
 
 
-#: The quick start's default, chosen on validation seeds 100-102 by the rule docs/results.md wrote down before the
-#: runs: the l1 head on 8-step chunks, 4 executed per query, with the wrist camera (90 / 97 / 92 %; the first
-#: release's token head, third-person only, is ``Variant()``).
-QUICKSTART_DEFAULT = Variant("l1", 8, 4, wrist=True)
+#: The quick start's default, chosen on validation seed 102 over trainer seeds 8-10 by the rule docs/results.md wrote
+#: down before the runs: the parallel token head on 8-step chunks, 4 executed per query, with the wrist camera (98 /
+#: 92 / 100 %, against 50 / 87 / 82 % for the previous default, the l1 head of ``Variant("l1", 8, 4, wrist=True)``);
+#: the first release's token head, third-person only, is ``Variant()``.
+QUICKSTART_DEFAULT = Variant("tokens-parallel", 8, 4, wrist=True)
