@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Meta-World success of one trained checkpoint in several precisions, eager and compiled, on the same goals.
 
-    python scripts/eval_inference_variants.py --checkpoint quickstart_out/runs/metaworld-tokens-parallel-k8-wrist/hf --seed 0 \
-        --execute-steps 4 --variants fp32,bf16,bf16+compile,bf16/fp32 --threads 1 --json variants.json
+    python scripts/eval_inference_variants.py --checkpoint quickstart_out/runs/metaworld-tokens-parallel-k8-wrist/hf \
+        --seed 0 --execute-steps 4 --variants fp32,bf16,bf16+compile,bf16/fp32 --threads 1 --json variants.json
 
 ``--seed`` picks the held-out goals as the quick start does (evaluate on the seed the checkpoint was trained for).
 See :mod:`prismatic.eval.metaworld.inference_variants`.

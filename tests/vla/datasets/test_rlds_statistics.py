@@ -1,4 +1,4 @@
-"""Statistics (equal to numpy's, cached under a key that tracks data + transform, atomic files through prismatic.util.jsonable) and normalization."""
+"""Statistics (equal to numpy's, cached under a key that tracks data + transform) and normalization."""
 
 from __future__ import annotations
 
