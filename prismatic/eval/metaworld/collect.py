@@ -9,13 +9,15 @@ action_noise=)``, where ``episodes_per_task`` is one count for every task or a `
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
 held-out goals of ``2 * seed + 1``), ending episodes on success, keeps the successful ones, and writes
-``DATA_DIR/metaworld_mt/<DATASET_VERSION>`` (layout: :mod:`prismatic.eval.metaworld.dataset`: the primary and the wrist frames,
-the state, the action). To train on it, use DATA_DIR
-as the data root and name ``prismatic.eval.metaworld.dataset`` in the trainer's ``--data.dataset_modules``.
+``DATA_DIR/metaworld_mt/<DATASET_VERSION>`` (layout: :mod:`prismatic.eval.metaworld.dataset`: the primary and
+the wrist frames, the state, the action). To train on it, use DATA_DIR as the data root and name
+``prismatic.eval.metaworld.dataset`` in the trainer's ``--data.dataset_modules``.
 
-Rollouts are CPU-bound (physics and software rendering, one core each), so tasks run in ``workers`` processes
-at once (default: one per core); the episodes reach the writer in task order, so the dataset does not depend on
-the number of workers.
+Rollouts are CPU-bound (physics and software rendering, one core each), so goals are rolled out in ``workers``
+processes at once (default: one per core), one goal per job, so that no worker idles while another finishes a
+task; the episodes reach the writer in task and goal order, so the dataset does not depend on the number of
+workers (tests compare one worker's with two's, and two's with
+:func:`~prismatic.eval.metaworld.experts.expert_episodes` in one process).
 """
 
 from __future__ import annotations
@@ -24,11 +26,12 @@ import multiprocessing as mp
 import os
 import queue as queue_lib
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 from prismatic.eval.metaworld.env import DEFAULT_CAMERA, TASK_INSTRUCTIONS
-from prismatic.eval.metaworld.experts import check_action_noise, expert_episodes
+from prismatic.eval.metaworld.experts import check_action_noise, demonstration_goals
 from prismatic.util.progress import progress_bar
 
 DEFAULT_TASKS = "window-open-v3,button-press-topdown-v3,drawer-open-v3"
@@ -65,51 +68,172 @@ def parse_task_episodes(items: list[str], tasks: list[str], default: int | Mappi
     return episode_counts(tasks, counts)
 
 
-def _rollout_task(task: str, episodes_per_task: int, seed: int, size: int, camera: str, action_noise: float,
-                  queue: Any) -> None:
-    """Worker process: put each successful expert episode of ``task`` on ``queue``, then ``None``."""
+@dataclass
+class _TaskPlan:
+    """Which of one task's training goals to roll out next, and its finished goals in order.
+
+    Goals are handed out in order, only while the successes so far plus the successes still possible from the jobs
+    in flight fall short of ``needed``: the goals rolled out are exactly those a single process going through them
+    in order would roll out (none past its stopping point), and :meth:`ready` gives the first ``needed`` successes
+    in goal order, so the dataset does not depend on the number of workers or on which finishes first.
+    """
+
+    task: str
+    needed: int
+    num_goals: int
+    next_goal: int = 0
+    successes: int = 0
+    pending: int = 0  # successes the jobs in flight may still deliver
+    emitted: int = 0
+    next_emit: int = 0
+    finished: dict[int, Any] = field(default_factory=dict)  # goal -> episode, or None for a failed goal
+
+    def wants_goals(self) -> bool:
+        return self.successes + self.pending < self.needed and self.next_goal < self.num_goals
+
+    def take(self, whole_task: bool) -> tuple[list[int], int]:
+        """The next job's goals and its quota: one goal, or (``whole_task``) every goal left until enough."""
+        if whole_task:
+            goals, quota = list(range(self.next_goal, self.num_goals)), self.needed - self.successes - self.pending
+        else:
+            goals, quota = [self.next_goal], 1
+        self.next_goal = goals[-1] + 1
+        self.pending += quota
+        return goals, quota
+
+    def finish_goal(self, goal: int, episode: Any) -> None:
+        self.finished[goal] = episode
+        if episode is not None:
+            self.successes += 1
+            self.pending -= 1
+
+    def finish_job(self, undelivered: int) -> None:
+        """A job ended; ``undelivered`` of its quota did not come (its goals failed or ran out)."""
+        self.pending -= undelivered
+
+    def ready(self) -> Iterator[dict[str, Any]]:
+        """The next successes in goal order whose earlier goals have all finished, up to ``needed``."""
+        while self.emitted < self.needed and self.next_emit in self.finished:
+            episode = self.finished.pop(self.next_emit)
+            self.next_emit += 1
+            if episode is not None:
+                self.emitted += 1
+                yield episode
+
+    @property
+    def done(self) -> bool:
+        return self.emitted == self.needed
+
+    def exhausted(self) -> bool:
+        """Every goal was rolled out and finished, and there were not enough successes."""
+        return not self.done and self.next_emit == self.num_goals and self.pending == 0
+
+
+def _rollout_worker(jobs: Any, results: Any, seed: int, size: int, camera: str, action_noise: float) -> None:
+    """Worker process: for each job ``(task, num_goals, goals, quota)`` from ``jobs`` (None: stop), roll out its goals
+    in order until ``quota`` successes; put ``(task, goal, episode or None)`` per goal, then ``(task, None,
+    undelivered)``. One env per task, kept for the worker's next jobs of that task."""
+    from prismatic.eval.metaworld.env import MetaWorldEnv
+    from prismatic.eval.metaworld.experts import ExpertPolicy, action_noise_rng, expert_rollout
     from prismatic.vla.datasets.rlds.writer import encode_png_frames  # the writers import TensorFlow: only here
 
+    envs: dict[str, MetaWorldEnv] = {}
+    expert, task = ExpertPolicy(), None
     try:
-        for episode in expert_episodes(task, episodes_per_task, seed=seed, size=size, camera=camera,
-                                       action_noise=action_noise):
-            obs = episode["steps"]["observation"]
-            for key in ("image", "wrist_image"):  # here, in parallel, not in the one writer process
-                obs[key] = encode_png_frames(obs[key])
-            queue.put(episode)
-        queue.put(None)
+        while (job := jobs.get()) is not None:
+            task, num_goals, goals, quota = job
+            if task not in envs:
+                envs[task] = MetaWorldEnv(task, split="train", seed=seed, num_goals=num_goals, camera=camera,
+                                          size=size, wrist=True)
+            rng = action_noise_rng(task, seed) if action_noise > 0 else None  # whole-task jobs: one stream
+            kept = 0
+            for goal in goals:
+                if kept == quota:
+                    break
+                episode = expert_rollout(envs[task], expert, goal, rng=rng, action_noise=action_noise)
+                if episode is not None:
+                    kept += 1
+                    obs = episode["steps"]["observation"]
+                    for key in ("image", "wrist_image"):  # here, in parallel, not in the one writer process
+                        obs[key] = encode_png_frames(obs[key])
+                results.put((task, goal, episode))
+            results.put((task, None, quota - kept))
     except BaseException as exc:  # hand the failure to the parent, which re-raises it
-        queue.put(RuntimeError(f"collecting {task} failed: {exc!r}"))
+        results.put((None, None, RuntimeError(f"collecting {task} failed: {exc!r}")))
+    finally:
+        for env in envs.values():
+            env.close()
+
+
+def _ordered_episodes(plans: list[_TaskPlan], whole_task: bool, capacity: int, submit: Callable[[tuple], None],
+                      receive: Callable[[], tuple[str, int | None, Any]]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The scheduler: ``submit`` jobs ``(task, num_goals, goals, quota)`` in task and goal order, at most ``capacity``
+    in flight; ``receive`` the workers' ``(task, goal, episode or None)`` and ``(task, None, undelivered)``
+    messages in any order; yield ``(task, episode)`` in task and goal order."""
+    by_task = {p.task: p for p in plans}
+    in_flight, current = 0, 0
+    while current < len(plans):
+        for plan in plans:  # earlier tasks first, so that the writer is never kept waiting for long
+            while in_flight < capacity and plan.wants_goals():
+                goals, quota = plan.take(whole_task)
+                submit((plan.task, plan.num_goals, goals, quota))
+                in_flight += 1
+        task, goal, item = receive()
+        if goal is None:
+            by_task[task].finish_job(item)
+            in_flight -= 1
+        else:
+            by_task[task].finish_goal(goal, item)
+        while current < len(plans):
+            plan = plans[current]
+            for episode in plan.ready():
+                yield plan.task, episode
+            if plan.done:
+                current += 1
+            elif plan.exhausted():
+                raise RuntimeError(f"the {plan.task} expert succeeded on only {plan.successes} of {plan.num_goals} "
+                                   f"training goals; {plan.needed} successful episodes were asked for")
+            else:
+                break
 
 
 def _parallel_episodes(tasks: list[str], episodes_per_task: int | Mapping[str, int], seed: int, size: int,
                        camera: str, workers: int, action_noise: float = 0.0
                        ) -> Iterator[tuple[str, dict[str, Any]]]:
-    """Yield ``(task, episode)`` in task order while up to ``workers`` processes roll tasks out concurrently."""
+    """Yield ``(task, episode)`` in task and goal order while ``workers`` processes roll out goals concurrently.
+
+    Jobs are single goals, so the workers stay busy until the last task's last goals (whole tasks per worker left
+    one idle for a third of a three-task collection). With ``action_noise`` a job is a whole task instead: its
+    noise is one stream through the task's goals in order.
+    """
     counts = episode_counts(tasks, episodes_per_task)
+    plans = [_TaskPlan(t, counts[t], demonstration_goals(counts[t])) for t in tasks]
     ctx = mp.get_context("spawn")  # no fork of a process that may hold TensorFlow / GL state
-    queues = [ctx.Queue() for _ in tasks]  # unbounded: a worker ahead of the writer must not block
-    procs = [ctx.Process(target=_rollout_task, args=(t, counts[t], seed, size, camera, action_noise, q), daemon=True)
-             for t, q in zip(tasks, queues)]
+    jobs, results = ctx.Queue(), ctx.Queue()  # unbounded: workers ahead of the writer must not block
+    procs = [ctx.Process(target=_rollout_worker, args=(jobs, results, seed, size, camera, action_noise), daemon=True)
+             for _ in range(workers)]
+
+    def receive() -> tuple[str, int | None, Any]:
+        while True:
+            try:
+                task, goal, item = results.get(timeout=10)
+            except queue_lib.Empty:
+                dead = [p.exitcode for p in procs if not p.is_alive()]
+                if dead:  # died without a word (e.g. a crash in the renderer)
+                    raise RuntimeError(f"a demonstration worker exited with code {dead[0]}") from None
+                continue
+            if isinstance(item, BaseException):
+                raise item
+            return task, goal, item
+
     try:
-        for proc in procs[:workers]:
+        for proc in procs:
             proc.start()
-        for i, (task, queue) in enumerate(zip(tasks, queues)):
-            while True:
-                try:
-                    item = queue.get(timeout=10)
-                except queue_lib.Empty:
-                    if not procs[i].is_alive():  # died without a word (e.g. a crash in the renderer)
-                        raise RuntimeError(f"the worker collecting {task} exited with code {procs[i].exitcode}")
-                    continue
-                if item is None:
-                    break
-                if isinstance(item, BaseException):
-                    raise item
-                yield task, item
-            procs[i].join()
-            if i + workers < len(procs):
-                procs[i + workers].start()
+        yield from _ordered_episodes(plans, action_noise > 0, 2 * workers, jobs.put, receive)
+        for _ in procs:
+            jobs.put(None)
+        for proc in procs:
+            proc.join(timeout=30)
     finally:
         for proc in procs:
             if proc.is_alive():
@@ -137,7 +261,7 @@ def collect(
         raise ValueError(f"unknown task(s) {unknown}; tasks with instructions: {sorted(TASK_INSTRUCTIONS)}")
     counts = episode_counts(tasks, episodes_per_task)
     check_action_noise(action_noise)  # before any worker starts
-    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
+    workers = max(1, min(workers or os.cpu_count() or 1, sum(counts.values())))
     stats = {task: {"episodes": 0, "steps": 0, "seconds": 0.0} for task in tasks}
     bar = progress_bar(total=sum(counts.values()), desc=f"expert episodes ({workers} workers)",
                        unit="episode")

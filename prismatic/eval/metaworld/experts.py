@@ -85,6 +85,57 @@ def action_noise_rng(task: str, seed: int) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(task.encode())])
 
 
+def demonstration_goals(num_episodes: int) -> int:
+    """Training goals drawn for ``num_episodes`` demonstrations: a fifth more (at least 5) to replace failures."""
+    return num_episodes + max(5, num_episodes // 5)
+
+
+def expert_rollout(env: MetaWorldEnv, expert: ExpertPolicy, goal: int, *, rng: np.random.Generator | None = None,
+                   action_noise: float = 0.0) -> dict[str, Any] | None:
+    """The expert's episode on ``env``'s training goal ``goal`` (laid out as :func:`expert_episodes` yields it), or
+    None when it did not succeed. An episode depends only on the goal (and on ``rng``'s state with noise), not on
+    which episodes the env ran before, so goals may be rolled out in any process and order."""
+    task = env.task
+    obs = env.reset(goal)
+    images, wrist_images, states, actions, rewards = [], [], [], [], []
+    success = False
+    for _ in range(env.max_steps):
+        action = expert.env_action(task, obs["sim_state"])
+        images.append(obs["image"])
+        if env.wrist:
+            wrist_images.append(obs["image_wrist"])
+        states.append(obs["proprio"])
+        actions.append(action)
+        if action_noise > 0:
+            assert rng is not None, "action noise needs its generator (action_noise_rng)"
+            action = action.copy()
+            action[:3] = np.clip(action[:3] + rng.normal(0.0, action_noise, 3), -1.0, 1.0)
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(reward)
+        if terminated or truncated:
+            success = bool(info["success"])
+            break
+    if not success:
+        return None
+    T = len(actions)
+    observation = {"image": np.stack(images), "state": np.stack(states)}
+    if env.wrist:
+        observation["wrist_image"] = np.stack(wrist_images)
+    return {
+        "steps": {
+            "observation": observation,
+            "action": np.stack(actions),
+            "language_instruction": np.array([env.instruction] * T),
+            "reward": np.asarray(rewards, dtype=np.float32),
+            "discount": np.ones(T, np.float32),
+            "is_first": np.arange(T) == 0,
+            "is_last": np.arange(T) == T - 1,
+            "is_terminal": np.arange(T) == T - 1,
+        },
+        "episode_metadata": {"task": task, "goal_index": np.int32(goal), "mt1_seed": np.int32(env.mt1_seed)},
+    }
+
+
 def expert_episodes(
     task: str,
     num_episodes: int,
@@ -103,62 +154,29 @@ def expert_episodes(
     with ``wrist`` also ``observation/wrist_image`` from the wrist camera, ``observation/state`` float32
     ``[T, 4]``), the expert's Meta-World action for that state (``action`` float32 ``[T, 4]``, clipped, gripper
     +1 = close), ``reward``, ``language_instruction`` and the RLDS flags; the last step is terminal (the episode
-    ended on success). Failed episodes are dropped; a fifth more goals than episodes are drawn to replace them, and
-    a ``RuntimeError`` says so if that is not enough.
+    ended on success). Failed episodes are dropped; :func:`demonstration_goals` goals are drawn to replace them,
+    and a ``RuntimeError`` says so if that is not enough.
 
     ``action_noise`` > 0 executes the expert's xyz action plus Gaussian noise of that standard deviation (clipped to
     the action box; the gripper as the expert says) while recording the expert's own action as the label, so that
     the demonstrations visit states a little off the expert's path and show how it gets back (DART, Laskey et al.
-    2017). The noise is seeded by ``seed`` and the task, so a collection repeats.
+    2017). The noise is seeded by ``seed`` and the task, one stream through the goals in order, so a collection
+    repeats.
     """
     check_action_noise(action_noise)
     expert = ExpertPolicy()
     rng = action_noise_rng(task, seed)
-    num_goals = num_episodes + max(5, num_episodes // 5)
+    num_goals = demonstration_goals(num_episodes)
     kept = 0
     with MetaWorldEnv(task, split="train", seed=seed, num_goals=num_goals, camera=camera, size=size,
                       max_steps=max_steps, wrist=wrist) as env:
         for goal in range(num_goals):
             if kept == num_episodes:
                 return
-            obs = env.reset(goal)
-            images, wrist_images, states, actions, rewards = [], [], [], [], []
-            success = False
-            for _ in range(env.max_steps):
-                action = expert.env_action(task, obs["sim_state"])
-                images.append(obs["image"])
-                if wrist:
-                    wrist_images.append(obs["image_wrist"])
-                states.append(obs["proprio"])
-                actions.append(action)
-                if action_noise > 0:
-                    action = action.copy()
-                    action[:3] = np.clip(action[:3] + rng.normal(0.0, action_noise, 3), -1.0, 1.0)
-                obs, reward, terminated, truncated, info = env.step(action)
-                rewards.append(reward)
-                if terminated or truncated:
-                    success = bool(info["success"])
-                    break
-            if not success:
-                continue
-            T = len(actions)
-            kept += 1
-            observation = {"image": np.stack(images), "state": np.stack(states)}
-            if wrist:
-                observation["wrist_image"] = np.stack(wrist_images)
-            yield {
-                "steps": {
-                    "observation": observation,
-                    "action": np.stack(actions),
-                    "language_instruction": np.array([env.instruction] * T),
-                    "reward": np.asarray(rewards, dtype=np.float32),
-                    "discount": np.ones(T, np.float32),
-                    "is_first": np.arange(T) == 0,
-                    "is_last": np.arange(T) == T - 1,
-                    "is_terminal": np.arange(T) == T - 1,
-                },
-                "episode_metadata": {"task": task, "goal_index": np.int32(goal), "mt1_seed": np.int32(env.mt1_seed)},
-            }
+            episode = expert_rollout(env, expert, goal, rng=rng, action_noise=action_noise)
+            if episode is not None:
+                kept += 1
+                yield episode
     if kept < num_episodes:
         raise RuntimeError(f"the {task} expert succeeded on only {kept} of {num_goals} training goals; "
                            f"{num_episodes} successful episodes were asked for")

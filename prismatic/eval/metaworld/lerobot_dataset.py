@@ -74,13 +74,13 @@ def collect_lerobot(out: str | Path, tasks: list[str], episodes_per_task: int | 
                     workers: Optional[int] = None, video_codec: Optional[str] = "av1", version: str = "v3.0",
                     action_noise: float = 0.0) -> dict[str, dict[str, float]]:
     """:func:`prismatic.eval.metaworld.collect.collect`, written as a LeRobot dataset; same per-task summary."""
-    from prismatic.eval.metaworld.collect import _parallel_episodes
+    from prismatic.eval.metaworld.collect import _parallel_episodes, episode_counts
     from prismatic.eval.metaworld.env import DEFAULT_CAMERA, TASK_INSTRUCTIONS
 
     unknown = [t for t in tasks if t not in TASK_INSTRUCTIONS]
     if unknown:
         raise ValueError(f"unknown task(s) {unknown}; tasks with instructions: {sorted(TASK_INSTRUCTIONS)}")
-    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
+    workers = max(1, min(workers or os.cpu_count() or 1, sum(episode_counts(tasks, episodes_per_task).values())))
     stats = {task: {"episodes": 0, "steps": 0, "seconds": 0.0} for task in tasks}
     start = time.perf_counter()
 

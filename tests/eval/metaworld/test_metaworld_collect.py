@@ -25,7 +25,8 @@ def _collect(out: Path, workers: int) -> dict:
 
 def _episodes(data_dir: Path) -> list[dict]:
     builder = tfds.builder(DATASET_NAME, data_dir=str(data_dir))  # a fresh reader of the files on disk
-    return [{"task": ep["episode_metadata"]["task"].decode(), "steps": list(ep["steps"])}
+    return [{"task": ep["episode_metadata"]["task"].decode(), "goal": int(ep["episode_metadata"]["goal_index"]),
+             "steps": list(ep["steps"])}
             for ep in tfds.as_numpy(builder.as_dataset(split="train", shuffle_files=False))]
 
 
@@ -150,3 +151,95 @@ def test_action_noise_executes_perturbed_actions_and_records_the_experts() -> No
     assert np.mean(executed_off_label) > 0.1  # the executed actions really were perturbed
     with pytest.raises(ValueError, match="standard deviation"):
         next(expert_episodes(task, 1, action_noise=-0.1, **kwargs))
+
+
+def test_the_collected_episodes_are_the_experts_first_successes_in_goal_order(data_dir: Path) -> None:
+    """Two workers split button-press-topdown's goals between them; the dataset still holds exactly the episodes
+    one process rolling the goals out in order gives (the env's episode depends on the goal alone)."""
+    from prismatic.eval.metaworld.experts import expert_episodes
+
+    collected = sorted((ep for ep in _episodes(data_dir) if ep["task"] == "button-press-topdown-v3"),
+                       key=lambda ep: ep["goal"])  # tfds reads in the order of its keys' hashes
+    sequential = list(expert_episodes("button-press-topdown-v3", 3, seed=0, size=128))
+    assert len(collected) == len(sequential) == 3
+    for got, want in zip(collected, sequential):
+        assert got["goal"] == want["episode_metadata"]["goal_index"]
+        steps = want["steps"]
+        assert len(got["steps"]) == len(steps["action"])
+        np.testing.assert_array_equal(np.stack([s["action"] for s in got["steps"]]), steps["action"])
+        np.testing.assert_array_equal(np.stack([s["observation"]["image"] for s in got["steps"]]),
+                                      steps["observation"]["image"])
+        np.testing.assert_array_equal(np.stack([s["observation"]["wrist_image"] for s in got["steps"]]),
+                                      steps["observation"]["wrist_image"])
+
+
+class _FakePool:
+    """Workers that finish their jobs' goals in a random order; goal g of a task succeeds unless g is in
+    ``failing[task]``. Records every goal rolled out."""
+
+    def __init__(self, failing: dict[str, set[int]], rng: np.random.Generator) -> None:
+        self.failing, self.rng = failing, rng
+        self.active: list[list[tuple]] = []
+        self.rolled: dict[str, list[int]] = {}
+
+    def submit(self, job: tuple) -> None:
+        task, _, goals, quota = job
+        messages, kept = [], 0
+        for goal in goals:
+            if kept == quota:
+                break
+            self.rolled.setdefault(task, []).append(goal)
+            ok = goal not in self.failing.get(task, set())
+            kept += ok
+            messages.append((task, goal, f"{task}#{goal}" if ok else None))
+        self.active.append(messages + [(task, None, quota - kept)])
+
+    def receive(self) -> tuple:
+        i = int(self.rng.integers(len(self.active)))
+        message = self.active[i].pop(0)
+        if not self.active[i]:
+            self.active.pop(i)
+        return message
+
+
+def _sequential(needed: dict[str, int], failing: dict[str, set[int]]) -> tuple[list, dict[str, list[int]]]:
+    """What one process going through each task's goals in order keeps, and which goals it rolls out."""
+    from prismatic.eval.metaworld.experts import demonstration_goals
+
+    kept, rolled = [], {}
+    for task, n in needed.items():
+        got = 0
+        for goal in range(demonstration_goals(n)):
+            if got == n:
+                break
+            rolled.setdefault(task, []).append(goal)
+            if goal not in failing.get(task, set()):
+                got += 1
+                kept.append((task, f"{task}#{goal}"))
+    return kept, rolled
+
+
+@pytest.mark.parametrize("whole_task", [False, True])
+def test_the_scheduler_keeps_the_sequential_goals_whatever_order_the_workers_finish_in(whole_task: bool) -> None:
+    from prismatic.eval.metaworld.collect import _ordered_episodes, _TaskPlan
+    from prismatic.eval.metaworld.experts import demonstration_goals
+
+    needed = {"a": 6, "b": 3, "c": 4}
+    failing = {"a": {1, 2, 7}, "b": set(), "c": {0, 5}}
+    want, want_rolled = _sequential(needed, failing)
+    for order_seed in range(40):
+        pool = _FakePool(failing, np.random.default_rng(order_seed))
+        plans = [_TaskPlan(t, n, demonstration_goals(n)) for t, n in needed.items()]
+        got = list(_ordered_episodes(plans, whole_task, capacity=4, submit=pool.submit, receive=pool.receive))
+        assert got == want
+        assert {t: sorted(g) for t, g in pool.rolled.items()} == want_rolled  # no goal past the stopping point
+
+
+def test_the_scheduler_says_when_a_task_has_too_few_successful_goals() -> None:
+    from prismatic.eval.metaworld.collect import _ordered_episodes, _TaskPlan
+
+    pool = _FakePool({"b": set(range(4, 8))}, np.random.default_rng(0))  # 4 of b's 8 goals fail: 4 < 5
+    plans = [_TaskPlan("a", 2, 7), _TaskPlan("b", 5, 8)]
+    stream = _ordered_episodes(plans, False, capacity=4, submit=pool.submit, receive=pool.receive)
+    with pytest.raises(RuntimeError, match="the b expert succeeded on only 4 of 8 training goals; 5 successful"):
+        list(stream)
