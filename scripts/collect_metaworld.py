@@ -8,12 +8,13 @@ lerobot``, as the LeRobot dataset ``metaworld_mt_lerobot``).
 
 Runs each task's scripted expert on distinct *training* goals (MT1 seed ``2 * seed``; evaluation uses the
 held-out goals of ``2 * seed + 1``), ending episodes on success, keeps the successful ones, and writes
-``DATA_DIR/metaworld_mt/1.0.0`` (layout: :mod:`prismatic.eval.metaworld.dataset`). To train on it, use DATA_DIR
-as the data root and name ``prismatic.eval.metaworld.dataset`` in the trainer's ``--data.dataset_modules``.
+``DATA_DIR/metaworld_mt/<DATASET_VERSION>`` (layout: :mod:`prismatic.eval.metaworld.dataset`). To train on it,
+use DATA_DIR as the data root and name ``prismatic.eval.metaworld.dataset`` in the trainer's
+``--data.dataset_modules``.
 
-Rollouts are CPU-bound (physics and software rendering, one core each), so tasks run in ``--workers`` processes
-at once (default: one per core); the episodes reach the writer in task order, so the dataset does not depend on
-the number of workers. The collection itself: :mod:`prismatic.eval.metaworld.collect`.
+Rollouts are CPU-bound (physics and software rendering, one core each), so goals are rolled out in ``--workers``
+processes at once (default: one per core), one goal per job; the episodes reach the writer in task and goal order,
+so the dataset does not depend on the number of workers. The collection itself: :mod:`prismatic.eval.metaworld.collect`.
 
 ``--format lerobot`` writes ``DATA_DIR/metaworld_mt_lerobot`` (AV1 videos by default, as lerobot does; ``--video-codec
 none`` keeps PNG frames) and trains with ``--dataset_modules prismatic.eval.metaworld.lerobot_dataset --vla.data_mix
