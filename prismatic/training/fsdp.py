@@ -7,10 +7,11 @@ reduces gradients in fp32, as the paper trained.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Any, Callable, Iterator
 
 import torch
 import torch.nn as nn
@@ -61,7 +62,15 @@ class FSDPStrategy:
                 continue
             if isinstance(module, (Block, LlamaDecoderLayer)) or _is_projector(module):
                 fully_shard(module, mesh=mesh, mp_policy=mp, reshard_after_forward=reshard)
-        fully_shard(model, mesh=mesh, mp_policy=mp, reshard_after_forward=reshard)
+        # The root casts no forward input: its float arguments are the loss's token count (``num_items_in_batch``),
+        # the l1 head's continuous targets (``actions``) and ``proprio``, which bf16 would round. The inner units
+        # still cast theirs; the images are cast where they meet the towers' patch embedding (in the root unit).
+        fully_shard(model, mesh=mesh, mp_policy=dataclasses.replace(mp, cast_forward_inputs=False),
+                    reshard_after_forward=reshard)
+        if mp.param_dtype is not None:
+            for module in model.modules():
+                if isinstance(module, VisionTransformer):
+                    module.patch_embed.register_forward_pre_hook(_cast_input(mp.param_dtype))
         # FSDP2 warns on every run that the projector and the model return views (nn.Linear on a 3-D input does):
         # an in-place op on such an output would skip the unit's pre-backward hook. Nothing writes into a unit's
         # output in place here (the backward would then meet resharded parameters and fail; the two-rank
@@ -82,6 +91,15 @@ class FSDPStrategy:
                 model.set_requires_gradient_sync(True)
         else:
             yield
+
+
+def _cast_input(dtype: torch.dtype) -> Callable[[nn.Module, tuple[Any, ...]], tuple[Any, ...]]:
+    """A forward pre-hook casting the module's float tensor arguments to ``dtype``."""
+
+    def hook(module: nn.Module, args: tuple[Any, ...]) -> tuple[Any, ...]:
+        return tuple(a.to(dtype) if isinstance(a, torch.Tensor) and a.is_floating_point() else a for a in args)
+
+    return hook
 
 
 def _is_projector(module: nn.Module) -> bool:

@@ -44,3 +44,27 @@ def test_activation_checkpointing_covers_the_towers_and_the_llm_and_keeps_the_st
     _, without = one_step(False)
     worst = max((with_ckpt[k] - without[k]).abs().max().item() for k in with_ckpt)
     assert worst < 1e-6, worst
+
+
+def test_bf16_mixed_precision_leaves_the_targets_the_state_and_the_token_count_in_fp32(tmp_path) -> None:
+    """FSDP2's root would cast every float forward argument to bf16: the l1 head's targets, the state and the
+    loss's divisor (259 supervised targets per rank here, which bf16 rounds to 260)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from repo_scripts import free_port
+
+    out = tmp_path / "mp.json"
+    worker = Path(__file__).with_name("mixed_precision_worker.py")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port", str(free_port()),
+           str(worker), str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    seen = json.loads(out.read_text())
+    assert seen["dtypes"] == {"pixel_values": "torch.float32", "actions": "torch.float32",
+                              "proprio": "torch.float32", "num_items_in_batch": "torch.float32"}, seen
+    assert seen["actions_exact"] and seen["proprio_exact"] and seen["num_items"] == 259.0, seen
+    assert seen["loss"] > 0
