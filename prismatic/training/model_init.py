@@ -182,10 +182,13 @@ def build_sharded_model(vla: VLAConfig, pretrained_checkpoint: Path | None, toke
     return model, processor, config
 
 
-def build_quantized_model(vla: VLAConfig, pretrained_checkpoint: Path | None, world_size: int
-                          ) -> tuple[nn.Module, PrismaticProcessor]:
-    """QLoRA: the released checkpoint's base in 4 bit on this GPU, LoRA adapters in fp32 (one GPU, no FSDP)."""
-    if not torch.cuda.is_available():
+def build_quantized_model(vla: VLAConfig, pretrained_checkpoint: Path | None, world_size: int,
+                          device: torch.device | None = None) -> tuple[nn.Module, PrismaticProcessor]:
+    """QLoRA: the released checkpoint's base in 4 bit on this GPU (``device``, default the current one), LoRA
+    adapters in fp32 (one GPU, no FSDP: the caller must not shard it)."""
+    if device is None:
+        device = torch.device("cuda", torch.cuda.current_device()) if torch.cuda.is_available() else torch.device("cpu")
+    if device.type != "cuda":
         raise ValueError("--vla.quantize_4bit (QLoRA) needs a CUDA GPU: bitsandbytes' 4-bit training kernels are "
                          "CUDA only; drop the flag to train LoRA in bf16")
     if pretrained_checkpoint is None:
@@ -197,13 +200,43 @@ def build_quantized_model(vla: VLAConfig, pretrained_checkpoint: Path | None, wo
     if world_size != 1:
         raise ValueError(f"--vla.quantize_4bit runs on one GPU (got {world_size} ranks): 4-bit bases are not "
                          f"sharded with FSDP here; run one process, or train LoRA in bf16 across ranks")
+    return quantized_lora_model(vla, pretrained_checkpoint, device)
+
+
+def quantized_lora_model(vla: VLAConfig, pretrained_checkpoint: Path, device: torch.device
+                         ) -> tuple[nn.Module, PrismaticProcessor]:
+    """The checkpoint with the experiment's head, views and state input (as :func:`starting_weights` loads it), its
+    linear layers in NF4 on ``device`` (bf16 compute), wrapped with LoRA adapters; the new modules (head, state
+    projector) and the LM head stay unquantized, so the new ones train in full. (The CPU works too, for tests.)"""
     from peft import prepare_model_for_kbit_training
     from transformers import BitsAndBytesConfig
 
-    quant = BitsAndBytesConfig(load_in_4bit=True, bnb_4bit_compute_dtype=torch.bfloat16, bnb_4bit_quant_type="nf4")
-    model, processor = load_checkpoint(pretrained_checkpoint, dtype=torch.bfloat16, quantization_config=quant,
-                                       device_map={"": torch.cuda.current_device()})
+    from prismatic.models.checkpoint import disable_unsupported_cpu_4bit_kernels
+
+    fields = vla_fields(vla)
+    path = check_checkpoint_dir(pretrained_checkpoint)
+    quant = BitsAndBytesConfig(load_in_4bit=True, bnb_4bit_compute_dtype=torch.bfloat16, bnb_4bit_quant_type="nf4",
+                               llm_int8_skip_modules=_unquantized_modules(path, fields, device))
+    device_map: Any = "cpu" if device.type == "cpu" else {"": device.index or 0}
+    model, processor = load_checkpoint(path, dtype=torch.bfloat16, quantization_config=quant, device_map=device_map,
+                                       attn_implementation=check_attention(vla.attn_implementation), **fields)
+    processor.image_processor.num_images_in_input = model.config.num_images_in_input
+    if device.type == "cpu":
+        disable_unsupported_cpu_4bit_kernels(model)
     model = prepare_model_for_kbit_training(model, use_gradient_checkpointing=vla.enable_gradient_checkpointing)
     model = apply_stage(model, "lora", lora_config(vla))
     freeze_unused_parameters(model)
     return model, processor
+
+
+def _unquantized_modules(path: Path, fields: dict[str, Any], device: torch.device) -> list[str]:
+    """The LM head, the new modules and (on the CPU, whose 4-bit kernels refuse them) linears of odd width."""
+    from prismatic.training.stages import NEW_MODULES
+
+    with torch.device("meta"):
+        skeleton = OpenVLAForActionPrediction(OpenVLAConfig.from_pretrained(path, **fields))
+    head = skeleton.get_output_embeddings()
+    names = [n for n, m in skeleton.named_modules() if m is head] + list(NEW_MODULES)
+    if device.type == "cpu":
+        names += [n for n, m in skeleton.named_modules() if isinstance(m, nn.Linear) and m.in_features % 2]
+    return names

@@ -103,12 +103,46 @@ def test_attention_kernel_reaches_the_llm_and_flash_needs_its_package() -> None:
 
 def test_qlora_errors_name_the_fix(tiny_vla_dir) -> None:
     vla = dataclasses.replace(VLAConfig.named("tiny+lora-tiny-bridge"), quantize_4bit=True)
-    if not torch.cuda.is_available():
-        with pytest.raises(ValueError, match="needs a CUDA GPU"):
-            build_quantized_model(vla, tiny_vla_dir, 1)
-    else:
-        with pytest.raises(ValueError, match="pass --pretrained_checkpoint"):
-            build_quantized_model(vla, None, 1)
+    with pytest.raises(ValueError, match="needs a CUDA GPU"):
+        build_quantized_model(vla, tiny_vla_dir, 1, torch.device("cpu"))
+    with pytest.raises(ValueError, match="pass --pretrained_checkpoint"):
+        build_quantized_model(vla, None, 1, torch.device("cuda", 0))
+    with pytest.raises(ValueError, match="runs on one GPU"):
+        build_quantized_model(vla, tiny_vla_dir, 2, torch.device("cuda", 0))
+
+
+def test_qlora_keeps_the_experiments_head_views_state_and_attention(tiny_vla_dir) -> None:
+    """The 4-bit base gets the run's l1 head, two views and a state input (random, unquantized, trained in full)
+    and its attention kernel; a training step reaches the adapters and the head (bitsandbytes' CPU backend)."""
+    import bitsandbytes as bnb
+
+    from prismatic.training.model_init import quantized_lora_model
+
+    vla = dataclasses.replace(VLAConfig.named("tiny+lora-tiny-bridge"), quantize_4bit=True, action_head="l1",
+                              action_chunk=2, camera_views=("primary", "wrist"), proprio_dim=5,
+                              attn_implementation="eager")
+    model, processor = quantized_lora_model(vla, tiny_vla_dir, torch.device("cpu"))
+    base = model.get_base_model()
+    config = base.config
+    assert (config.action_head, config.action_chunk, config.num_images_in_input, config.proprio_dim) == ("l1", 2, 2, 5)
+    assert processor.image_processor.num_images_in_input == 2
+    assert base.language_model.config._attn_implementation == "eager"
+    assert any(isinstance(m, bnb.nn.Linear4bit) for m in base.language_model.modules())
+    assert not any(isinstance(m, bnb.nn.Linear4bit) for m in base.action_head.modules())
+    assert not any(isinstance(m, bnb.nn.Linear4bit) for m in base.proprio_projector.modules())
+    trainable = {n: p for n, p in model.named_parameters() if p.requires_grad}
+    assert any("lora_A" in n for n in trainable) and {p.dtype for p in trainable.values()} == {torch.float32}
+    assert any("action_head" in n for n in trainable) and any("proprio_projector" in n for n in trainable)
+
+    ids = torch.tensor([[1, 5, 6, 7] + [processor.tokenizer.pad_token_id] * 14])
+    labels = ids.clone()
+    labels[:, :4] = -100
+    size = config.image_sizes[0]
+    out = model(input_ids=ids, attention_mask=torch.ones_like(ids), pixel_values=torch.randn(1, 12, size, size),
+                labels=labels, actions=torch.rand(1, 14) * 2 - 1, proprio=torch.randn(1, 5))
+    out.loss.backward()
+    grads = {n for n, p in trainable.items() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert any("lora_B" in n for n in grads) and any("action_head" in n for n in grads)
 
 
 
