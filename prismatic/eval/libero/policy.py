@@ -1,0 +1,204 @@
+"""The policy side of the LIBERO harness: a small protocol, adapters for the project's policies, and how the
+evaluation settings (crop, chunk execution, statistics key, gripper convention) are resolved.
+
+Any object with ``act(image, instruction, *, unnorm_key, wrist_image, proprio) -> (D,) or (K, D)`` is a policy.
+Optional attributes say what else it offers: ``needs_wrist`` / ``needs_proprio`` (extra inputs), ``unnorm_keys``
+(the statistics keys it knows), ``action_chunk``, ``crops_images`` (whether it centre-crops frames itself) and
+``settings`` (a checkpoint's policy settings: an object or a mapping with ``center_crop``, ``crop_area``,
+``execute_steps``, ``unnorm_key``, ``gripper``, ``cameras[i].resize``). :class:`EvalPolicyAdapter` gives the
+project's :class:`~prismatic.eval.policies.InProcessPolicy` and :class:`~prismatic.eval.policies.RemotePolicy`
+that shape. A test implements the protocol with a scripted policy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Mapping, Optional, Protocol, Sequence
+
+import numpy as np
+
+from prismatic.eval.libero.preprocess import GRIPPER_OPEN_1, GRIPPER_RAW
+from prismatic.eval.libero.suites import base_suite, max_steps_for
+from prismatic.vla.datasets.image_ops import DEFAULT_CROP_AREA
+
+#: the release's settle time and no-op action (arm still, gripper open in LIBERO's -1 = open convention)
+NUM_STEPS_WAIT = 10
+NOOP_ACTION = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0)
+#: the release's model input size, for policies that do not say theirs
+DEFAULT_IMAGE_SIZE = (224, 224)
+
+
+class LiberoPolicy(Protocol):
+    """What the harness needs of a policy (see the module docstring for the optional attributes)."""
+
+    def act(self, image: np.ndarray, instruction: str, *, unnorm_key: Optional[str] = None,
+            wrist_image: Optional[np.ndarray] = None, proprio: Optional[np.ndarray] = None) -> np.ndarray:
+        """The action ``(D,)``, or a chunk ``(K, D)``, for one prepared observation."""
+
+
+def setting(settings: Any, name: str, default: Any = None) -> Any:
+    """Field ``name`` of a checkpoint's policy settings, whether an object (``PolicySettings``) or a mapping (as
+    ``/metadata`` would send it); ``default`` when absent or None."""
+    if settings is None:
+        return default
+    value = settings.get(name) if isinstance(settings, Mapping) else getattr(settings, name, None)
+    return default if value is None else value
+
+
+class EvalPolicyAdapter:
+    """A :class:`~prismatic.eval.policies.InProcessPolicy` or :class:`~prismatic.eval.policies.RemotePolicy` (the
+    ``act_batch`` protocol of the Meta-World harness) as a :class:`LiberoPolicy`: one observation per call, what it
+    knows read off its :class:`~prismatic.serving.policy.Policy` or the server's ``/metadata``."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+        self._metadata: Optional[Mapping[str, Any]] = None
+
+    def _inner(self) -> Any:
+        return getattr(self.policy, "policy", None)  # InProcessPolicy's serving Policy
+
+    def _meta(self) -> Mapping[str, Any]:
+        client = getattr(self.policy, "client", None)
+        if client is None:
+            return {}
+        if self._metadata is None:
+            try:
+                self._metadata = client.metadata()
+            except Exception:  # noqa: BLE001 - the released server has no /metadata
+                self._metadata = {}
+        return self._metadata
+
+    def _ask(self, name: str) -> Any:
+        for source in (self.policy, self._inner()):
+            if source is not None and getattr(source, name, None) is not None:
+                return getattr(source, name)
+        return self._meta().get(name)
+
+    @property
+    def needs_wrist(self) -> bool:
+        return bool(getattr(self.policy, "needs_wrist", False))
+
+    @property
+    def needs_proprio(self) -> bool:
+        return bool(getattr(self.policy, "needs_proprio", False))
+
+    @property
+    def unnorm_keys(self) -> Optional[list[str]]:
+        keys = self._ask("unnorm_keys")
+        return None if keys is None else list(keys)
+
+    @property
+    def action_chunk(self) -> Optional[int]:
+        chunk = self._ask("action_chunk")
+        return None if chunk is None else int(chunk)
+
+    @property
+    def crops_images(self) -> bool:
+        return bool(self._ask("center_crop"))
+
+    @property
+    def settings(self) -> Any:
+        return self._ask("settings")
+
+    def act(self, image: np.ndarray, instruction: str, *, unnorm_key: Optional[str] = None,
+            wrist_image: Optional[np.ndarray] = None, proprio: Optional[np.ndarray] = None) -> np.ndarray:
+        self.policy.unnorm_key = unnorm_key
+        actions = self.policy.act_batch([image], [instruction],
+                                        wrist_images=None if wrist_image is None else [wrist_image],
+                                        proprios=None if proprio is None else [proprio])
+        return np.asarray(actions)[0]
+
+    def close(self) -> None:
+        close = getattr(self.policy, "close", None)
+        if close is not None:
+            close()
+
+
+@dataclass(frozen=True)
+class EvalProtocol:
+    """Everything that decides an episode, resolved once per evaluation and saved with its results.
+
+    ``harness_crops``: the harness applies the release's centre crop; ``policy_crops``: the policy does it itself
+    (then the harness does not crop again). ``execute_steps`` None: every action of each chunk (OFT's default)."""
+
+    suite: str
+    unnorm_key: Optional[str]
+    harness_crops: bool
+    policy_crops: bool
+    crop_area: float
+    execute_steps: Optional[int]
+    gripper: str
+    image_size: tuple[int, int]
+    wrist: bool
+    proprio: bool
+    max_steps: int
+    num_steps_wait: int = NUM_STEPS_WAIT
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["image_size"] = list(self.image_size)
+        return out
+
+
+def resolve_unnorm_key(suite: str, keys: Optional[Sequence[str]], explicit: Optional[str] = None,
+                       from_settings: Optional[str] = None) -> Optional[str]:
+    """The statistics key: ``explicit``; else the suite's name, then ``<suite>_no_noops`` (the release's fallback),
+    then the same for the suite a LIBERO-PRO suite perturbs; else the checkpoint's own default; else a model's only
+    key. A ``ValueError`` lists the valid keys when none fits. ``keys`` None (a server that does not list them):
+    ``explicit``, the settings' key, or the suite's name."""
+    if keys is None:
+        return explicit or from_settings or suite
+    known = list(keys)
+    if explicit is not None:
+        if explicit not in known:
+            raise ValueError(f"unnorm_key {explicit!r} is not one of the model's statistics keys: {known}")
+        return explicit
+    base = base_suite(suite)
+    candidates = [suite, f"{suite}_no_noops"] + ([base, f"{base}_no_noops"] if base and base != suite else [])
+    for key in candidates:
+        if key in known:
+            return key
+    if from_settings in known:
+        return from_settings
+    if len(known) == 1:
+        return known[0]
+    raise ValueError(f"the model has no statistics for suite {suite!r} (tried {candidates}); pass unnorm_key "
+                     f"(--unnorm-key) as one of {known}")
+
+
+def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = None,
+                     execute_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
+                     gripper: Optional[str] = None, max_steps: Optional[int] = None,
+                     num_steps_wait: int = NUM_STEPS_WAIT) -> EvalProtocol:
+    """The evaluation's settings: each explicit argument wins; ``None`` asks the policy (its ``settings``, then
+    what it reports), then falls back to the release's default (no crop, whole chunks, ``absolute_open_1``).
+
+    A policy that crops its frames itself (``crops_images``) is not cropped again; asking for no crop from one that
+    crops raises, since the two cannot both hold."""
+    settings = getattr(policy, "settings", None)
+    policy_crops = bool(getattr(policy, "crops_images", False))
+    want_crop = center_crop if center_crop is not None else bool(setting(settings, "center_crop", policy_crops))
+    if center_crop is False and policy_crops:
+        raise ValueError("center_crop=False was asked, but the policy centre-crops its frames itself (its server or "
+                         "Policy was started with center_crop); restart it without, or drop --no-center-crop")
+    steps = execute_steps if execute_steps is not None else setting(settings, "execute_steps")
+    chunk = getattr(policy, "action_chunk", None)
+    if steps is not None and (steps < 1 or (chunk is not None and steps > chunk)):
+        raise ValueError(f"execute_steps must be between 1 and the policy's chunk ({chunk}), got {steps}")
+    grip = gripper if gripper is not None else setting(settings, "gripper", GRIPPER_OPEN_1)
+    if grip not in (GRIPPER_OPEN_1, GRIPPER_RAW):
+        raise ValueError(f"unknown gripper convention {grip!r}; use {GRIPPER_OPEN_1!r} or {GRIPPER_RAW!r}")
+    cameras = setting(settings, "cameras")
+    size = DEFAULT_IMAGE_SIZE
+    if cameras:
+        first = cameras[0]
+        resize = first.get("resize") if isinstance(first, Mapping) else getattr(first, "resize", None)
+        size = tuple(int(s) for s in resize) if resize else size
+    key = resolve_unnorm_key(suite, getattr(policy, "unnorm_keys", None), unnorm_key,
+                             setting(settings, "unnorm_key"))
+    return EvalProtocol(suite=suite, unnorm_key=key, harness_crops=want_crop and not policy_crops,
+                        policy_crops=policy_crops, crop_area=float(setting(settings, "crop_area", DEFAULT_CROP_AREA)),
+                        execute_steps=None if steps is None else int(steps), gripper=grip, image_size=size,  # type: ignore[arg-type]
+                        wrist=bool(getattr(policy, "needs_wrist", False)),
+                        proprio=bool(getattr(policy, "needs_proprio", False)),
+                        max_steps=max_steps_for(suite, max_steps), num_steps_wait=num_steps_wait)

@@ -1,0 +1,121 @@
+"""The release's episode on the real simulator, checked with scripted policies that record what they are given:
+the 10 no-op steps, the step limit, initial state i for episode i, success = the environment's done, chunks
+executed execute_steps at a time, and a killed evaluation resumed without counting an episode twice."""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Optional
+
+import numpy as np
+import pytest
+
+from prismatic.eval.libero.evaluate import evaluate_suite
+from prismatic.eval.libero.policy import NOOP_ACTION, resolve_protocol
+from prismatic.eval.libero.rollout import run_episode
+from prismatic.eval.libero.suites import MAX_STEPS, max_steps_for
+
+
+class Recorder:
+    """A scripted policy: answers ``chunks[query % len]`` and records every observation it is given."""
+
+    def __init__(self, chunks: list[np.ndarray], unnorm_keys: Optional[list[str]] = None, wrist: bool = False,
+                 proprio: bool = False, chunk: Optional[int] = None, stop_at_query: Optional[int] = None) -> None:
+        self.chunks, self.unnorm_keys, self.needs_wrist, self.needs_proprio = chunks, unnorm_keys, wrist, proprio
+        self.action_chunk, self.stop_at_query, self.calls = chunk, stop_at_query, []
+
+    def act(self, image: np.ndarray, instruction: str, *, unnorm_key: Optional[str] = None,
+            wrist_image: Optional[np.ndarray] = None, proprio: Optional[np.ndarray] = None) -> np.ndarray:
+        if self.stop_at_query is not None and len(self.calls) == self.stop_at_query:
+            raise KeyboardInterrupt  # as a kill in the middle of an episode
+        self.calls.append({"image": image, "instruction": instruction, "unnorm_key": unnorm_key,
+                           "wrist": wrist_image, "proprio": proprio})
+        return self.chunks[(len(self.calls) - 1) % len(self.chunks)]
+
+
+OPEN = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # model convention: 1 = open
+
+
+def test_step_limits_are_the_release_s() -> None:
+    assert MAX_STEPS == {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520,
+                         "libero_90": 400}
+    assert max_steps_for("libero_goal_swap") == 300 and max_steps_for("libero_10_lan") == 520
+    assert max_steps_for("libero_spatial", override=7) == 7
+
+
+def test_noop_steps_step_limit_and_initial_states(shared_env, spatial_task, tmp_path) -> None:
+    policy = Recorder([OPEN], unnorm_keys=["bridge_orig", "libero_spatial_no_noops"])
+    protocol = resolve_protocol(policy, "libero_spatial", max_steps=3)
+    assert protocol.unnorm_key == "libero_spatial_no_noops"  # the release's fallback
+    sent: list[list[list[float]]] = []
+    summary = evaluate_suite(policy, protocol, tmp_path, tasks=[0], trials=2, progress=False,
+                             env_factory=lambda task: shared_env,
+                             on_episode=lambda record, result: sent.append(list(shared_env.actions)))
+    assert len(sent) == 2
+    for actions in sent:
+        assert len(actions) == 10 + 3  # 10 no-ops, then max_steps policy steps
+        assert actions[:10] == [list(NOOP_ACTION)] * 10
+        assert actions[10:] == [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]] * 3  # open (1) -> -1 for the robot
+    for i, state in enumerate(shared_env.init_states):
+        np.testing.assert_array_equal(state, spatial_task.init_states[i])  # episode i, initial state i
+    assert len(policy.calls) == 6
+    first = policy.calls[0]
+    assert first["image"].shape == (224, 224, 3) and first["image"].dtype == np.uint8
+    assert first["instruction"] == spatial_task.instruction and first["wrist"] is None and first["proprio"] is None
+    assert summary["total"]["episodes"] == 2 and summary["total"]["successes"] == 0
+    rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert [(r["task"], r["init_state"], r["steps"], r["success"]) for r in rows] == [(0, 0, 3, False),
+                                                                                        (0, 1, 3, False)]
+    assert all(r["seconds"] > 0 for r in rows)
+
+
+def test_success_is_done_and_stops_the_episode(shared_env, spatial_task) -> None:
+    shared_env.done_at = 2
+    policy = Recorder([OPEN], wrist=True, proprio=True)
+    protocol = resolve_protocol(policy, "libero_spatial", unnorm_key="libero_spatial", max_steps=50)
+    result = run_episode(shared_env, spatial_task, 4, policy, protocol)
+    assert result.success and result.steps == 2 and result.queries == 2
+    call = policy.calls[0]
+    assert call["wrist"].shape == (224, 224, 3) and call["proprio"].shape == (8,)
+    assert call["unnorm_key"] == "libero_spatial"
+
+
+def test_chunks_execute_execute_steps_actions_per_query(shared_env, spatial_task) -> None:
+    chunk = np.zeros((4, 7))
+    chunk[:, 0] = [0.1, 0.2, 0.3, 0.4]  # which action of the chunk ran is visible in x
+    chunk[:, 6] = [1.0, 0.0, 1.0, 0.0]
+    policy = Recorder([chunk], chunk=4)
+    protocol = resolve_protocol(policy, "libero_spatial", execute_steps=2, max_steps=5)
+    result = run_episode(shared_env, spatial_task, 0, policy, protocol)
+    assert result.queries == 3 and result.steps == 5
+    executed = np.array(shared_env.actions[10:])
+    np.testing.assert_allclose(executed[:, 0], [0.1, 0.2, 0.1, 0.2, 0.1])  # the first 2 of each chunk
+    np.testing.assert_array_equal(executed[:, 6], [-1.0, 1.0, -1.0, 1.0, -1.0])
+    whole = resolve_protocol(Recorder([chunk], chunk=4), "libero_spatial", max_steps=5)
+    assert whole.execute_steps is None  # default: the whole chunk (OFT)
+
+
+def test_a_killed_evaluation_resumes_without_counting_twice(shared_env, tmp_path) -> None:
+    def run(policy: Any) -> dict:
+        protocol = resolve_protocol(policy, "libero_spatial", unnorm_key="k", max_steps=2)
+        return evaluate_suite(policy, protocol, tmp_path, tasks="0", trials=3, progress=False,
+                              env_factory=lambda task: shared_env)
+
+    killed = Recorder([OPEN], unnorm_keys=["k"], stop_at_query=3)  # dies in episode 1's second step
+    with pytest.raises(KeyboardInterrupt):
+        run(killed)
+    log = tmp_path / "episodes.jsonl"
+    assert [json.loads(line)["init_state"] for line in log.read_text().splitlines()] == [0]
+    with open(log, "a") as f:
+        f.write('{"task": 0, "init_st')  # a line cut short by the kill
+    resumed = Recorder([OPEN], unnorm_keys=["k"])
+    summary = run(resumed)
+    assert len(resumed.calls) == 2 * 2  # episodes 1 and 2 only
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert sorted((r["task"], r["init_state"]) for r in rows) == [(0, 0), (0, 1), (0, 2)]
+    assert summary["total"]["episodes"] == 3
+    again = Recorder([OPEN], unnorm_keys=["k"])
+    assert run(again)["total"]["episodes"] == 3 and not again.calls  # nothing left to run
+    with pytest.raises(ValueError, match="other settings.*max_steps: was 2, now 9"):
+        evaluate_suite(again, resolve_protocol(again, "libero_spatial", unnorm_key="k", max_steps=9), tmp_path,
+                       tasks="0", trials=3, progress=False, env_factory=lambda task: shared_env)
