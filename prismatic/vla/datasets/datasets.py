@@ -11,6 +11,13 @@ pipeline with ``skip_samples=count`` and continues exactly where the saved run s
 augmentation, the same order (the skip happens before decoding, so skipped frames cost a read, not a decode). The
 count is exact when the ``DataLoader`` has ``num_workers=0`` (tf.data does its own parallelism; worker processes
 would each hold a copy of the stream), which is how the trainer uses it.
+
+**On another number of ranks.** The dataset also counts the samples of each dataset it handed out
+(:meth:`RLDSDataset.consumed`); the trainer sums them over ranks into a
+:class:`~prismatic.vla.datasets.stream_position.DataPosition`, and :meth:`RLDSDataset.redeal` restarts this
+rank's stream from it on any world size (reseeded, each dataset at its epoch, the mixture's weights kept; see
+:mod:`prismatic.vla.datasets.stream_position` for what is guaranteed). A re-dealt stream then resumes exactly at
+its own world size, like the first one.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from torch.utils.data import IterableDataset
 
 from prismatic.util.jsonable import to_jsonable
 from prismatic.vla.action_tokenizer import ActionTokenizer
+from prismatic.vla.datasets.stream_position import DataPosition, Redeal, plan_redeal
 from prismatic.vla.prompting import vla_prompt
 
 _log = logging.getLogger(__name__)
@@ -301,18 +309,24 @@ class RLDSDataset(IterableDataset):
         self._build_kwargs["dataset_statistics"] = self.dataset_statistics
         self.dataset_length: int = sum(int(s["num_transitions"]) for s in self.dataset_statistics.values())
         self._samples_yielded = 0
+        #: samples of each dataset handed out since the stream began (or was re-dealt), on this rank
+        self._consumed: dict[str, int] = dict.fromkeys(self.sample_weights, 0)
+        self._redeal: Redeal | None = None
 
     def _build(self, skip_samples: int) -> Any:
         from prismatic.vla.datasets.rlds.dataset import make_interleaved_dataset
 
-        return make_interleaved_dataset(skip_samples=skip_samples, **self._build_kwargs)
+        return make_interleaved_dataset(skip_samples=skip_samples, redeal=self._redeal, **self._build_kwargs)
 
     def __iter__(self) -> Iterator[Any]:
         if not self.train:
             self._samples_yielded = 0
+            self._consumed = dict.fromkeys(self._consumed, 0)
         ds = self._build(self._samples_yielded).dataset
         for sample in ds.as_numpy_iterator():
             self._samples_yielded += 1
+            name = _to_str(sample["dataset_name"])
+            self._consumed[name] = self._consumed.get(name, 0) + 1
             yield sample if self.batch_transform is None else self.batch_transform(sample)
 
     def __len__(self) -> int:
@@ -323,9 +337,33 @@ class RLDSDataset(IterableDataset):
         """Samples handed out so far (across iterations of a training stream)."""
         return self._samples_yielded
 
+    def consumed(self) -> dict[str, int]:
+        """Samples of each dataset this rank handed out since its stream began or was re-dealt (add them over
+        ranks, and to :meth:`origin`, for the job's position)."""
+        return dict(self._consumed)
+
+    def origin(self) -> DataPosition:
+        """The job's position when this stream began: nothing consumed, or where it was re-dealt."""
+        if self._redeal is None:
+            return DataPosition(dict.fromkeys(self.sample_weights, 0), 0)
+        return DataPosition(dict(self._redeal.origin), self._redeal.generation)
+
+    def redeal(self, position: DataPosition) -> None:
+        """Restart this rank's stream from the job's ``position`` (written on any number of ranks); the next
+        iteration builds the re-dealt stream (:mod:`~prismatic.vla.datasets.stream_position`)."""
+        if not self.train:
+            raise ValueError("only a training stream is re-dealt")
+        self._redeal = plan_redeal(position, self.sample_weights, self._config["rank"], self._config["world_size"])
+        self._samples_yielded = 0
+        self._consumed = dict.fromkeys(self.sample_weights, 0)
+
     def state_dict(self) -> dict[str, Any]:
         """The stream position plus the settings that define the stream (JSON-serializable)."""
-        return {"version": STATE_VERSION, "samples_yielded": self._samples_yielded, **self._config}
+        state = {"version": STATE_VERSION, "samples_yielded": self._samples_yielded, **self._config,
+                 "consumed": dict(self._consumed)}
+        if self._redeal is not None:
+            state["redeal"] = self._redeal.to_json()
+        return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Continue from a saved position; the next iteration starts at sample ``state["samples_yielded"]``.
@@ -342,6 +380,8 @@ class RLDSDataset(IterableDataset):
                 + ", ".join(f"{k}={a!r} vs {b!r}" for k, (a, b) in mismatched.items())
             )
         self._samples_yielded = int(state["samples_yielded"])
+        self._consumed = {**dict.fromkeys(self.sample_weights, 0), **state.get("consumed", {})}
+        self._redeal = Redeal.from_json(state["redeal"]) if state.get("redeal") else None
 
 
 def _normalize(value: Any) -> Any:

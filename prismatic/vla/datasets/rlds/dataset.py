@@ -15,7 +15,10 @@ Properties the training loop relies on:
 * **Disjoint ranks.** Each ``torch.distributed`` rank reads its own contiguous slice of every dataset's episodes
   (``tfds.even_splits``), so two ranks never see the same frame.
 * **Resumable.** ``skip_samples=N`` reproduces the uninterrupted stream from sample N on; the skip happens before
-  decoding, so skipped frames cost a read but no JPEG decode or augmentation.
+  decoding, so skipped frames cost a read but no JPEG decode or augmentation. ``redeal`` restarts the stream of a
+  run resumed on another number of ranks from its rank-independent position
+  (:mod:`prismatic.vla.datasets.stream_position`): reseeded, each dataset at its epoch, interleaved by the mixture's
+  weights deterministically.
 * **Bounded memory.** Nothing is cached; every buffer (shuffle, prefetch, parallelism) has an explicit size;
   frames stay encoded until after the shuffle buffer, which therefore costs about ``shuffle_buffer_size`` x (encoded
   frame bytes x cameras). tf.data autotuning is off by default (it can grow buffers); ``ram_budget_gb`` caps it
@@ -32,6 +35,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 import numpy as np
 
 from prismatic.vla.datasets.statistics_file import load_dataset_statistics
+from prismatic.vla.datasets.stream_position import Redeal
 from prismatic.vla.normalization import NormalizationType
 from prismatic.vla.datasets.rlds import obs_transforms, reader, statistics, traj_transforms
 from prismatic.vla.datasets.rlds.oxe import registry
@@ -241,6 +245,33 @@ def select_cameras(traj: dict[str, Any], cameras: Sequence[str]) -> dict[str, An
     return {**traj, "observation": obs}
 
 
+def balanced_choice_dataset(probs: Sequence[float], credits: Sequence[float]) -> tf.data.Dataset:
+    """The TF version of :func:`~prismatic.vla.datasets.stream_position.balanced_choices`: an endless stream of
+    dataset indices (int64), each the dataset furthest behind its share."""
+    p = tf.constant(np.asarray(probs, dtype=np.float64))
+
+    def draw(e: Any, _: Any) -> tuple[Any, Any]:
+        e = e + p
+        d = tf.argmax(e, output_type=tf.int64)
+        return e - tf.one_hot(d, len(probs), dtype=tf.float64), d
+
+    start = tf.constant(np.asarray(credits, dtype=np.float64))
+    return tf.data.Dataset.from_tensors(tf.constant(0, tf.int64)).repeat().scan(start, draw)
+
+
+def _balanced_mixture(frame_streams: list[tf.data.Dataset], probs: Sequence[float], credits: Sequence[float],
+                      shuffle_buffer_size: int, seed: int, rank: int) -> tf.data.Dataset:
+    """A re-dealt stream's mixture: every dataset shuffled on its own (buffers split by weight, the same memory
+    as one shared buffer), then interleaved deterministically, so what the trainer consumes follows the weights."""
+    shuffled = []
+    for i, (frames, p) in enumerate(zip(frame_streams, probs)):
+        size = max(1, int(round(shuffle_buffer_size * p)))
+        shuffled.append(frames.shuffle(size, seed=derive_seed(seed, rank, 2, i), reshuffle_each_iteration=False)
+                        if size > 1 else frames)
+    return tf.data.Dataset.choose_from_datasets(shuffled, balanced_choice_dataset(probs, credits),
+                                                stop_on_empty_dataset=False)
+
+
 @dataclasses.dataclass
 class MixtureDataset:
     """What :func:`make_interleaved_dataset` returns."""
@@ -278,6 +309,7 @@ def make_interleaved_dataset(
     skip_unlabeled: bool = True,
     camera_views: Sequence[str] = reader.CAMERAS,
     trajectory_cycle_length: int = 8,
+    redeal: Optional[Redeal] = None,
 ) -> MixtureDataset:
     """A weighted, shuffled stream of frames from a mixture (a registered mixture name, one dataset name, or a
     list of ``(dataset, weight)``).
@@ -295,8 +327,12 @@ def make_interleaved_dataset(
     of ``trajectory_cycle_length`` trajectories per dataset are interleaved before the shuffle buffer, whatever
     the thread counts). ``camera_views`` keeps only those cameras
     (``("primary",)`` for OpenVLA); the others are dropped before the shuffle buffer, so they cost neither memory
-    nor decoding.
+    nor decoding. ``redeal`` (training only) re-deals the stream of a run resumed on another number of ranks.
     """
+    if redeal is not None:
+        if not train:
+            raise ValueError("redeal applies to training streams only")
+        seed = derive_seed(seed, redeal.generation, redeal.seed_key)  # every seed below follows the recorded position
     cameras = tuple(camera_views)
     unknown_cams = set(cameras) - set(reader.CAMERAS)
     if unknown_cams or not cameras:
@@ -352,18 +388,22 @@ def make_interleaved_dataset(
         frames = frames.map(
             graph_fn(lambda f, flags=flags: {**f, "image_rotate_180": {k: tf.constant(v) for k, v in flags.items()}})
         )
+        if redeal is not None and redeal.skips[i]:
+            frames = frames.skip(int(redeal.skips[i]))  # this rank's share of the job's position in the dataset
         frame_streams.append(frames)
 
     probs = [sample_weights[n.partition(":")[0]] for n, _ in mixture]
     _log.info("mixture sampling weights: %s", sample_weights)
 
-    if len(frame_streams) == 1:
+    if redeal is not None:
+        ds = _balanced_mixture(frame_streams, probs, redeal.credits, int(shuffle_buffer_size), seed, rank)
+    elif len(frame_streams) == 1:
         ds = frame_streams[0]
     else:
         ds = tf.data.Dataset.sample_from_datasets(
             frame_streams, weights=probs, seed=derive_seed(seed, rank, 1), stop_on_empty_dataset=False
         )
-    if train and shuffle_buffer_size > 1:
+    if train and shuffle_buffer_size > 1 and redeal is None:
         ds = ds.shuffle(int(shuffle_buffer_size), seed=derive_seed(seed, rank, 2), reshuffle_each_iteration=False)
 
     # One augmentation seed per sample, attached before the skip so a resumed stream gets the same seeds.
