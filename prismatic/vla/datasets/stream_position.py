@@ -15,9 +15,11 @@ rank rebuilds its stream from the position, not from its (now meaningless) per-r
   again is left to the new order: exactly once per epoch holds again from the next epoch on);
 - *mixture*: each dataset is shuffled on its own and the datasets are then interleaved by a deterministic rule
   (:func:`balanced_choices`) that first makes up the deficit the job had recorded against the mixture's weights
-  (spread over the ranks), then keeps every rank within one sample of each dataset's share. So once the recorded
-  deficit is made up, the job's count of every dataset is within N' samples (one per rank, fewer than one global
-  batch) of its weight x all samples the job consumed.
+  (spread over the ranks; a dataset ahead by x samples waits about x / (its weight) draws), then keeps every rank
+  ahead of each dataset's share by less than one sample and behind it by less than K - 1 for K datasets (below 1.7
+  measured with up to 30). So once the recorded deficit is made up, the job's count of every dataset is within
+  N' x max(1, K - 1) samples of its weight x all samples the job consumed: within one global batch whenever
+  per-device batch x accumulation >= K - 1.
 """
 
 from __future__ import annotations
@@ -93,8 +95,9 @@ def plan_redeal(position: DataPosition, weights: Mapping[str, float], rank: int,
 
 def balanced_choices(probs: Sequence[float], credits: Sequence[float] | None = None) -> Iterator[int]:
     """Dataset indices, forever: each draw takes the dataset furthest behind its share (``probs``, plus the initial
-    ``credits`` owed). After ``n`` draws dataset ``d`` has been drawn ``probs[d] * n + credits[d] - e[d]`` times with
-    ``|e[d]| < 1`` once the credits are paid; this is the numpy reference of the pipeline's TF version."""
+    ``credits`` owed). After ``n`` draws dataset ``d`` has been drawn ``probs[d] * n + credits[d] - e[d]`` times,
+    with ``-1 < e[d] < K - 1`` for ``K`` datasets once the credits are paid (e > -1 holds since a drawn dataset led
+    with e + p >= 1 / K, and the e sum to 0); this is the numpy reference of the pipeline's TF version."""
     p = np.asarray(probs, dtype=np.float64)
     e = np.zeros_like(p) if credits is None else np.asarray(credits, dtype=np.float64).copy()
     while True:
