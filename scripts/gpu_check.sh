@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# The prepared one-GPU check of the 7B scale path: LoRA r=32 steps, a full-shard FSDP step (LLM cut to what fits),
-# predict_action latency (greedy / generate / static cache), on a 7B-shaped OpenVLA with random weights.
-# One command, one Markdown table on stdout (progress on stderr), under 8 minutes on one H100:
+# The prepared first GPU run, under 8 minutes on one H100: the real trainer on the tiny config (save, --resume,
+# export: NCCL, DCP, CUDA RNG), a QLoRA step from its export, the 7B-shaped LoRA r=32 step (memory, step time, MFU),
+# 7B-shaped bf16 predict_action at batch 1 and 8 (greedy / generate / static cache, Hz beside the bandwidth limit),
+# bitsandbytes int8 / NF4, deploy.py --compile under concurrent requests (recompilations after warm-up), and
+# compiled predict_action at batch 1 last. One Markdown table on stdout, each row printed as it finishes and
+# written to gpu_check_out/gpu_check.json (progress on stderr); the parts that did not run are listed with why.
 #
 #     bash scripts/gpu_check.sh                 # extra flags go to prismatic.bench.gpu_check (--parts lora,inference)
 #
@@ -38,5 +41,8 @@ if ! "$PYTHON" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() el
 fi
 
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >&2
-# The driver starts no part after 420 s; the hard limit keeps the whole check under 8 minutes.
+# for the subprocesses too (the trainer sets it itself; the policy server does not)
+export PYTORCH_ALLOC_CONF="${PYTORCH_ALLOC_CONF:-expandable_segments:True}"
+# The driver starts no part after 420 s; the hard limit (SIGINT: the running part stops, the finished rows stay and
+# the table says it is partial) keeps the whole check under 8 minutes.
 exec timeout --signal=INT --kill-after=15 465 "$PYTHON" -m prismatic.bench.gpu_check --device cuda "$@"
