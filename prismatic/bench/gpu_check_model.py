@@ -397,7 +397,9 @@ def compiled_step_seconds(decoder: Any, run: Callable[[], Any], iters: int, devi
     step, seen = decoder._step, {}
 
     def spy(*args: Any) -> Any:
-        seen["args"] = args
+        # copies: the token input is a CUDA graph's output buffer, which later replays overwrite (reading an
+        # overwritten output is an error under CUDA graph trees); the cache stays itself (static addresses)
+        seen["args"] = tuple(a.clone() if isinstance(a, torch.Tensor) else a for a in args)
         return step(*args)
 
     decoder._step = spy
@@ -407,7 +409,8 @@ def compiled_step_seconds(decoder: Any, run: Callable[[], Any], iters: int, devi
         decoder._step = step
     if "args" not in seen:
         raise RuntimeError("the compiled decoder ran no decode step")
-    return timed(lambda: step(*seen["args"]), 2, iters, device)
+    with torch.inference_mode():  # as in CompiledDecoder.tokens: another grad mode would fail a guard and recompile
+        return timed(lambda: step(*seen["args"]), 2, iters, device)
 
 
 def part_compiled(s: Settings, device: torch.device) -> Iterator[Row]:
