@@ -9,6 +9,7 @@ per finished episode) and ``summary.json``; ``videos/`` with ``video=True``.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import sys
@@ -68,8 +69,6 @@ def _check_protocol(out_dir: Path, protocol: EvalProtocol) -> None:
     path = out_dir / PROTOCOL_FILE
     now = protocol.to_dict()
     if path.exists() and (out_dir / EPISODES_FILE).exists():
-        import json
-
         before = json.loads(path.read_text())
         diff = {k: (before.get(k), v) for k, v in now.items() if before.get(k) != v}
         if diff:

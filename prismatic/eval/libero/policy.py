@@ -166,6 +166,16 @@ def resolve_unnorm_key(suite: str, keys: Optional[Sequence[str]], explicit: Opti
                      f"(--unnorm-key) as one of {known}")
 
 
+def _input_size(settings: Any) -> tuple[int, int]:
+    """The first camera's ``resize`` in the settings (the size training resized frames to), else 224 x 224."""
+    cameras = setting(settings, "cameras")
+    if not cameras:
+        return DEFAULT_IMAGE_SIZE
+    first = cameras[0]
+    resize = first.get("resize") if isinstance(first, Mapping) else getattr(first, "resize", None)
+    return (int(resize[0]), int(resize[1])) if resize else DEFAULT_IMAGE_SIZE
+
+
 def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = None,
                      execute_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
                      gripper: Optional[str] = None, max_steps: Optional[int] = None,
@@ -188,17 +198,11 @@ def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = N
     grip = gripper if gripper is not None else setting(settings, "gripper", GRIPPER_OPEN_1)
     if grip not in (GRIPPER_OPEN_1, GRIPPER_RAW):
         raise ValueError(f"unknown gripper convention {grip!r}; use {GRIPPER_OPEN_1!r} or {GRIPPER_RAW!r}")
-    cameras = setting(settings, "cameras")
-    size = DEFAULT_IMAGE_SIZE
-    if cameras:
-        first = cameras[0]
-        resize = first.get("resize") if isinstance(first, Mapping) else getattr(first, "resize", None)
-        size = tuple(int(s) for s in resize) if resize else size
     key = resolve_unnorm_key(suite, getattr(policy, "unnorm_keys", None), unnorm_key,
                              setting(settings, "unnorm_key"))
     return EvalProtocol(suite=suite, unnorm_key=key, harness_crops=want_crop and not policy_crops,
                         policy_crops=policy_crops, crop_area=float(setting(settings, "crop_area", DEFAULT_CROP_AREA)),
-                        execute_steps=None if steps is None else int(steps), gripper=grip, image_size=size,  # type: ignore[arg-type]
-                        wrist=bool(getattr(policy, "needs_wrist", False)),
+                        execute_steps=None if steps is None else int(steps), gripper=grip,
+                        image_size=_input_size(settings), wrist=bool(getattr(policy, "needs_wrist", False)),
                         proprio=bool(getattr(policy, "needs_proprio", False)),
                         max_steps=max_steps_for(suite, max_steps), num_steps_wait=num_steps_wait)
