@@ -98,7 +98,8 @@ class EvalPolicyAdapter:
 
     @property
     def settings(self) -> Any:
-        return self._ask("settings")
+        """The checkpoint's policy settings: the policy's ``settings``, else ``/metadata``'s ``policy_settings``."""
+        return self._ask("settings") or self._meta().get("policy_settings")
 
     def act(self, image: np.ndarray, instruction: str, *, unnorm_key: Optional[str] = None,
             wrist_image: Optional[np.ndarray] = None, proprio: Optional[np.ndarray] = None) -> np.ndarray:

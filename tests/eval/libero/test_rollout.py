@@ -119,3 +119,16 @@ def test_a_killed_evaluation_resumes_without_counting_twice(shared_env, tmp_path
     with pytest.raises(ValueError, match="other settings.*max_steps: was 2, now 9"):
         evaluate_suite(again, resolve_protocol(again, "libero_spatial", unnorm_key="k", max_steps=9), tmp_path,
                        tasks="0", trials=3, progress=False, env_factory=lambda task: shared_env)
+
+
+def test_the_project_s_in_process_policy_through_the_adapter(tiny_vla, fake_env, spatial_task) -> None:
+    from prismatic.eval.libero.policy import EvalPolicyAdapter
+    from prismatic.eval.policies import InProcessPolicy
+
+    model, processor = tiny_vla
+    adapter = EvalPolicyAdapter(InProcessPolicy(model, processor))
+    protocol = resolve_protocol(adapter, "libero_spatial", max_steps=3)
+    assert adapter.unnorm_keys == ["tiny_ds"] and protocol.unnorm_key == "tiny_ds"  # a model's only key
+    assert (adapter.action_chunk, adapter.crops_images, adapter.needs_wrist) == (1, False, False)
+    result = run_episode(fake_env, spatial_task, 0, adapter, protocol)
+    assert (result.queries, result.steps, result.error) == (3, 3, None)
