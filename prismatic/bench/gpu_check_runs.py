@@ -3,8 +3,9 @@
 policy server with ``--compile``.
 
 - ``trainer``: ``train.py`` on ``tiny+mx-tiny-bridge`` (tiny RLDS data written first): half the steps and a save,
-  then ``--resume`` to the end and the export. On CUDA that is NCCL (the metrics' all-reduce), DCP shards and each
-  rank's CUDA RNG state in the checkpoint, which the part checks.
+  then ``--resume`` to the end and the export. On CUDA that is an NCCL group bound to the GPU (a world of one: DCP's
+  and FSDP's collectives run on it; the metrics' all-reduce is skipped below two ranks), DCP shards and the CUDA RNG
+  state in the checkpoint, which the part checks.
 - ``qlora``: two QLoRA steps (``--vla.quantize_4bit``) from the trainer's export, a released-layout checkpoint.
 - ``serve``: ``deploy.py --compile`` on that checkpoint under ``TORCH_LOGS=recompiles``, answering requests one at
   a time and eight at once; any recompilation logged after the warm-up (the server answers ``/health`` only after
@@ -87,7 +88,8 @@ def part_trainer(s: Settings, device: torch.device) -> Iterator[Row]:
     if device.type == "cuda":
         if "cuda" not in rng:
             raise RuntimeError(f"the checkpoint's RNG state has no CUDA generator: {sorted(rng)}")
-        checks.append("CUDA RNG state saved; metrics all-reduced over NCCL")
+        # a world of one: NCCL runs DCP's and FSDP's collectives; the metrics' all-reduce needs two GPUs
+        checks.append("CUDA RNG state saved; NCCL group of one (DCP, FSDP collectives)")
     if not (exported(s) / "config.json").is_file():
         raise RuntimeError(f"no export at {exported(s)}")
     step_ms = statistics.median(r["step_time"] for r in rows[1:]) * 1e3
