@@ -128,8 +128,8 @@ def main(argv: list[str] | None = None) -> None:
     report.header()
     try:
         run(s, report, log=lambda *a, **k: print(*a, file=sys.stderr, **k))
-    except KeyboardInterrupt:  # between parts, or during start-up
-        report.interrupted = report.interrupted or "start-up"
+    except KeyboardInterrupt:  # outside a part: while starting, or between two parts
+        report.interrupted = report.interrupted or "none (between parts)"
     finally:
         report.finish()
 
