@@ -31,14 +31,18 @@ GRIPPER_RAW = "raw"
 
 
 def jpeg_resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """uint8 ``[H, W, 3]`` -> uint8 ``[h, w, 3]``: JPEG encode + decode (TF's defaults, quality 95), then Lanczos-3
-    antialiased resize, rounded and clipped, as the release's ``resize_image`` and the RLDS training frames."""
-    import tensorflow as tf  # lazy: only the simulator side pays for it
+    """uint8 ``[H, W, 3]`` -> uint8 ``[h, w, 3]``: JPEG encode + decode (TF's defaults, quality 95), then the
+    training pipeline's own resize (Lanczos-3, antialiased, rounded and clipped), as the release's ``resize_image``.
 
+    TensorFlow comes in through the data pipeline's ``tf_setup`` (on first use), which hides the GPUs from it: on a
+    GPU machine it would otherwise reserve their memory at the first op and starve the policy's model."""
+    from prismatic.vla.datasets.rlds.obs_transforms import resize_image
+    from prismatic.vla.datasets.rlds.tf_setup import hide_gpus_from_tensorflow, tf
+
+    hide_gpus_from_tensorflow()
     encoded = tf.image.encode_jpeg(np.ascontiguousarray(image))
     decoded = tf.io.decode_image(encoded, expand_animations=False, dtype=tf.uint8)
-    resized = tf.image.resize(decoded, size, method="lanczos3", antialias=True)
-    return tf.cast(tf.clip_by_value(tf.round(resized), 0, 255), tf.uint8).numpy()
+    return resize_image(decoded, size).numpy()
 
 
 def release_center_crop(image: np.ndarray, crop_area: float = DEFAULT_CROP_AREA) -> np.ndarray:
