@@ -2,9 +2,9 @@
 # The prepared first GPU run, under 8 minutes on one H100: the real trainer on the tiny config (save, --resume,
 # export: NCCL, DCP, CUDA RNG), a QLoRA step from its export, the 7B-shaped LoRA r=32 step (memory, step time, MFU),
 # 7B-shaped bf16 predict_action at batch 1 and 8 (greedy / generate / static cache, Hz beside the bandwidth limit),
-# bitsandbytes int8 / NF4, deploy.py --compile under concurrent requests (recompilations after warm-up), and
-# compiled predict_action at batch 1 last. One Markdown table on stdout, each row printed as it finishes and
-# written to gpu_check_out/gpu_check.json (progress on stderr); the parts that did not run are listed with why.
+# bitsandbytes int8 / NF4, deploy.py --compile under concurrent requests (recompilations and CUDA graph recordings
+# after warm-up), and compiled predict_action at batch 1 last. One Markdown table on stdout, each row printed as it
+# finishes and written to gpu_check_out/gpu_check.json (progress on stderr); parts that did not run say why.
 #
 #     bash scripts/gpu_check.sh                 # extra flags go to prismatic.bench.gpu_check (--parts lora,inference)
 #

@@ -5,9 +5,9 @@ Parts, in order (the compiled ones last, at batch 1 only): ``trainer`` (the real
 save, ``--resume``, export; NCCL, DCP, CUDA RNG state), ``qlora`` (QLoRA steps from that export), ``lora`` (the
 7B-shaped LoRA r=32 step: memory, step time, MFU), ``inference`` (7B-shaped bf16 ``predict_action`` at batch 1 and
 8: greedy, ``generate``, static cache, in Hz beside the bandwidth limit), ``quantized`` (bitsandbytes int8 / NF4),
-``serve`` (``deploy.py --compile`` under concurrent requests, recompilations after warm-up) and ``compiled``
-(``predict_action(compile=True)``, one batch size and prompt length, so one compile). ``--parts fsdp`` adds a full
-fine-tuning step. The 7B parts: :mod:`prismatic.bench.gpu_check_model`; the subprocess ones:
+``serve`` (``deploy.py --compile`` under concurrent requests, recompilations and CUDA graph recordings after
+warm-up) and ``compiled`` (``predict_action(compile=True)``, one batch size and prompt length, so one compile).
+``--parts fsdp`` adds a full fine-tuning step. The 7B parts: :mod:`prismatic.bench.gpu_check_model`; the subprocess ones:
 :mod:`prismatic.bench.gpu_check_runs`.
 
 Each row is printed the moment it is measured and the JSON file (``--out``/gpu_check.json) rewritten with it, so

@@ -7,9 +7,9 @@ policy server with ``--compile``.
   and FSDP's collectives run on it; the metrics' all-reduce is skipped below two ranks), DCP shards and the CUDA RNG
   state in the checkpoint, which the part checks.
 - ``qlora``: two QLoRA steps (``--vla.quantize_4bit``) from the trainer's export, a released-layout checkpoint.
-- ``serve``: ``deploy.py --compile`` on that checkpoint under ``TORCH_LOGS=recompiles``, answering requests one at
-  a time and eight at once; any recompilation logged after the warm-up (the server answers ``/health`` only after
-  it) is reported.
+- ``serve``: ``deploy.py --compile`` on that checkpoint under ``TORCH_LOGS=recompiles,cudagraphs``, answering
+  requests one at a time and eight at once; any recompilation or CUDA graph recording logged after the warm-up (the
+  server answers ``/health`` only after it) is reported.
 """
 
 from __future__ import annotations
@@ -126,6 +126,12 @@ def recompilations(text: str) -> list[str]:
     return [line.strip() for line in text.splitlines() if "Recompiling function" in line]
 
 
+def graph_recordings(text: str) -> list[str]:
+    """The ``TORCH_LOGS=cudagraphs`` lines of CUDA graphs recorded (a graph recorded after the warm-up, e.g. for
+    another thread than the one that warmed it up, costs the first request that meets it)."""
+    return [line.strip() for line in text.splitlines() if "Recording function=" in line]
+
+
 def part_serve(s: Settings, device: torch.device) -> Iterator[Row]:
     import numpy as np
 
@@ -138,7 +144,7 @@ def part_serve(s: Settings, device: torch.device) -> Iterator[Row]:
     args = ["--openvla_path", str(exported(s)), "--port", str(port), "--compile", str(compiled).lower()]
     with log.open("w") as out:
         server = subprocess.Popen([sys.executable, "-c", SERVE, *args], stdout=out, stderr=subprocess.STDOUT,
-                                  env={**os.environ, "TORCH_LOGS": "recompiles"}, start_new_session=True)
+                                  env={**os.environ, "TORCH_LOGS": "recompiles,cudagraphs"}, start_new_session=True)
     try:
         url, start = f"http://127.0.0.1:{port}", time.perf_counter()
         while True:  # warm-up (and compiling) happens before the server listens
@@ -163,8 +169,9 @@ def part_serve(s: Settings, device: torch.device) -> Iterator[Row]:
             with ThreadPoolExecutor(concurrent) as pool:
                 list(pool.map(act, range(s.serve_requests // 2)))
             rates.append(s.serve_requests // 2 / (time.perf_counter() - t0))
-        after = recompilations(log.read_text()[warm_log:])
-        before = recompilations(log.read_text()[:warm_log])
+        text = log.read_text()
+        after, before = recompilations(text[warm_log:]), recompilations(text[:warm_log])
+        recorded = graph_recordings(text[warm_log:])
     finally:
         os.killpg(server.pid, signal.SIGINT)
         try:
@@ -176,4 +183,5 @@ def part_serve(s: Settings, device: torch.device) -> Iterator[Row]:
     yield Row("serve", f"deploy.py {'--compile ' if compiled else '(eager: CPU) '}on the trainer's export, TORCH_LOGS="
                        f"recompiles: {s.serve_requests // 2} requests one at a time, then {s.serve_requests // 2} "
                        f"8 at once", speed=f"{rates[0]:.1f} req/s alone, {rates[1]:.1f} req/s 8 concurrent",
-              note=f"{note}; ready after {ready_s:.0f} s ({len(before)} recompilations during warm-up)")
+              note=f"{note}; CUDA graphs recorded after warm-up: {len(recorded)}; ready after {ready_s:.0f} s "
+                   f"({len(before)} recompilations during warm-up)")

@@ -99,6 +99,16 @@ def test_the_trainer_and_server_parts_run_on_the_cpu(tmp_path) -> None:
     assert "2 steps + save, --resume to 4, export" in rows[0] and "exported hf/" in rows[0]
     assert "not run: QLoRA training is CUDA only" in rows[1]
     assert "req/s 8 concurrent" in rows[2] and "recompilations after warm-up: 0" in rows[2]
+    assert "CUDA graphs recorded after warm-up: 0" in rows[2]
+
+
+def test_the_log_counters_find_recompilations_and_graph_recordings() -> None:
+    from prismatic.bench.gpu_check_runs import graph_recordings, recompilations
+
+    log = ("V1224 torch/_dynamo/guards.py:3 [0/1] [__recompiles] Recompiling function _decode_step in decoding.py:89\n"
+           "D1224 torch/_inductor/cudagraph_trees.py:2651 [__cudagraphs] [0/0] Recording function=0, mode=INFERENCE,"
+           " cuda_graph_id=1, inputs: 4\nsomething else\n")
+    assert len(recompilations(log)) == 1 and len(graph_recordings(log)) == 1
 
 
 @pytest.mark.skipif(shutil.which("nvidia-smi") is not None, reason="this machine has nvidia-smi")
