@@ -143,8 +143,8 @@ def evaluate_suite(
                     if on_episode is not None:
                         on_episode(record, result)
                     wins = sum(bool(r["success"]) for r in log.records.values())
+                    bar.set_postfix(success=f"{wins}/{len(log.records)}")  # before update: its line shows it
                     bar.update(1)
-                    bar.set_postfix(success=f"{wins}/{len(log.records)}")
             finally:
                 env.close()
     finally:
