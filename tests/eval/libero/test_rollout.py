@@ -132,3 +132,45 @@ def test_the_project_s_in_process_policy_through_the_adapter(tiny_vla, fake_env,
     assert (adapter.action_chunk, adapter.crops_images, adapter.needs_wrist) == (1, False, False)
     result = run_episode(fake_env, spatial_task, 0, adapter, protocol)
     assert (result.queries, result.steps, result.error) == (3, 3, None)
+
+
+def test_an_oft_style_model_gets_wrist_state_and_open_loop_chunks(shared_env, spatial_task) -> None:
+    """A tiny l1-head model with 4-step chunks, the wrist camera and the 8-D state, in-process: the harness sends
+    both frames and the state, and executes whole chunks (OFT's default) open-loop."""
+    import torch
+
+    from prismatic.conf.models import ModelConfig
+    from prismatic.eval.libero.policy import EvalPolicyAdapter
+    from prismatic.eval.policies import InProcessPolicy
+    from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
+    from tiny_models import TINY_MODEL, tiny_norm_stats
+
+    model_cfg = ModelConfig.named(TINY_MODEL)
+    tokenizer = build_tokenizer(model_cfg)
+    config = vla_config(model_cfg, tiny_norm_stats(7, key="libero_spatial_no_noops"), tokenizer, action_head="l1",
+                        action_chunk=4, action_dim=7, num_images_in_input=2, proprio_dim=8)
+    torch.manual_seed(0)
+    adapter = EvalPolicyAdapter(InProcessPolicy(build_vla(config).eval(), build_processor(config, tokenizer)))
+    protocol = resolve_protocol(adapter, "libero_spatial", max_steps=6)
+    assert (protocol.wrist, protocol.proprio, protocol.unnorm_key) == (True, True, "libero_spatial_no_noops")
+    result = run_episode(shared_env, spatial_task, 0, adapter, protocol)
+    assert (result.steps, result.queries, result.error) == (6, 2, None)  # 4 + 2 actions from 2 chunks
+
+
+class FakeRun:
+    """What the harness needs of a wandb run: ``log``."""
+
+    def __init__(self) -> None:
+        self.logged: list[dict] = []
+
+    def log(self, metrics: dict) -> None:
+        self.logged.append(metrics)
+
+
+def test_wandb_gets_the_success_rates(fake_env, tmp_path, spatial_task) -> None:
+    policy, run = Recorder([OPEN], unnorm_keys=["k"]), FakeRun()
+    protocol = resolve_protocol(policy, "libero_spatial", max_steps=1)
+    evaluate_suite(policy, protocol, tmp_path, tasks="0", trials=2, progress=False, wandb_run=run,
+                   env_factory=lambda task: fake_env)
+    assert run.logged == [{f"success_rate/{spatial_task.instruction}": 0.0, "success_rate/total": 0.0,
+                           "num_episodes/total": 2}]
