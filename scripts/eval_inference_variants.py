@@ -30,8 +30,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--execute-steps", type=int, default=None, help="actions of each chunk executed open-loop")
     parser.add_argument("--ensemble", action="store_true",
                         help="execute at each step the mean of the overlapping chunks' predictions for it")
-    parser.add_argument("--center-crop", action="store_true",
-                        help="for a checkpoint trained with image augmentation (quickstart.py --image-aug)")
+    parser.add_argument("--center-crop", action=argparse.BooleanOptionalAction, default=None,
+                        help="override the checkpoint's policy settings (default: its own crop)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     parser.add_argument("--json", type=Path, default=None, help="the rows, rewritten after every variant")
     args = parser.parse_args(argv)

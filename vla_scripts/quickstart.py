@@ -276,10 +276,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(checkpoint: Path, center_crop: bool = False) -> tuple[subprocess.Popen, str]:
+def start_server(checkpoint: Path) -> tuple[subprocess.Popen, str]:
+    """``deploy.py`` on the checkpoint, which brings its own policy settings (crop, chunk, execute steps)."""
     port = _free_port()
     proc = subprocess.Popen([sys.executable, str(ROOT / "vla_scripts/deploy.py"), "--openvla_path", str(checkpoint),
-                             "--port", str(port), "--center_crop", str(center_crop).lower()])
+                             "--port", str(port)])
     url = f"http://127.0.0.1:{port}"
     from prismatic.serving.client import PolicyClient
 
@@ -322,22 +323,27 @@ def main(argv: list[str] | None = None) -> dict:
 
     server = None
     if args.serve and not args.policy_url:
-        server, args.policy_url = start_server(run_dir / "hf", center_crop=variant.image_aug)
+        server, args.policy_url = start_server(run_dir / "hf")
     try:
+        # The checkpoint's policy settings say how to crop, which key un-normalizes and how many actions of a chunk
+        # to execute; only a run trained before a variant's execute steps changed needs telling (an override).
         if args.policy_url:
             policy, how = RemotePolicy(args.policy_url, unnorm_key=UNNORM_KEY), f"policy server {args.policy_url}"
-            center_crop = policy.client.metadata().get("center_crop")  # the server's own setting
         else:
-            model, processor = load_checkpoint(run_dir / "hf")
-            policy = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY, center_crop=variant.image_aug)
-            center_crop = variant.image_aug
-            how = "in-process predict_action"
+            from prismatic.util.cuda_setup import configure_cuda
+
+            device = "cuda" if configure_cuda() else "cpu"  # the GPU when there is one (TF32, allocator settings)
+            model, processor = load_checkpoint(run_dir / "hf", device=device)
+            policy, how = InProcessPolicy(model, processor, unnorm_key=UNNORM_KEY), "in-process predict_action"
+        center_crop = None if policy.settings is None else policy.settings.center_crop
+        execute = variant.execute_steps or variant.chunk
+        saved = policy.execute_steps or variant.chunk  # None: a server without settings executes whole chunks
         print(f"[3/4] evaluating the VLA {variant.name} ({how}) on {args.eval_episodes} held-out goals per task")
         first = variant.is_first_release  # that configuration keeps the paths of the first release
         vla = evaluate(policy, tasks, args.eval_episodes, args.eval_max_steps, seed=args.seed,
                        video_dir=out / "videos" if first else out / "videos" / variant.name,
                        results_path=out / ("eval_vla.json" if first else f"eval_{variant.name}.json"),
-                       execute_steps=variant.execute_steps)
+                       execute_steps=None if saved == execute else execute)
     finally:
         if server is not None:
             server.terminate()

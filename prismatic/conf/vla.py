@@ -32,6 +32,9 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     action_head: str = "tokens"
     #: actions per query K (the data pipeline's future action window is K - 1; the paper predicts one)
     action_chunk: int = 1
+    #: actions of each chunk to execute open-loop before the next query, saved in the checkpoint's policy settings
+    #: for every consumer (None: all K)
+    execute_steps: int | None = None
     #: action dimensions D (the parallel heads' placeholders per chunk step; 7 for the EEF convention)
     action_dim: int = 7
     #: camera views the model sees, in this order (patches concatenated): primary (the paper), wrist (OpenVLA-OFT)
@@ -134,8 +137,8 @@ register_vla("tiny+mx-metaworld", parent="tiny+mx-tiny-bridge", data_mix="metawo
 # The quick start's default from 2026-12-22 to 2026-12-24 (docs/results.md, validation seeds 100-102): the same
 # recipe with the l1 head on 8-step chunks and the wrist camera (`quickstart.py --head l1`; it executes 4 of each).
 register_vla("tiny+mx-metaworld-l1-k8-wrist", parent="tiny+mx-metaworld", action_head="l1", action_chunk=8,
-             camera_views=("primary", "wrist"))
+             execute_steps=4, camera_views=("primary", "wrist"))
 # The quick start's default since 2026-12-24 (docs/results.md, validation seed 102 over trainer seeds 8-10): the
 # parallel token head on the same chunks and cameras (`quickstart.py` with no head flags; it executes 4 of each).
 register_vla("tiny+mx-metaworld-tokens-parallel-k8-wrist", parent="tiny+mx-metaworld",
-             action_head="tokens-parallel", action_chunk=8, camera_views=("primary", "wrist"))
+             action_head="tokens-parallel", action_chunk=8, execute_steps=4, camera_views=("primary", "wrist"))

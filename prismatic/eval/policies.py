@@ -3,7 +3,9 @@
 
 Both say which optional inputs their model takes (``needs_wrist``, ``needs_proprio``, read off
 :attr:`Policy.inputs <prismatic.serving.policy.Policy.inputs>` or the server's ``/metadata`` ``inputs``), so the
-harness renders the wrist camera and passes the robot state only for models trained with them.
+harness renders the wrist camera and passes the robot state only for models trained with them, and what its
+checkpoint's policy settings are (``settings``, ``execute_steps``: :mod:`prismatic.vla.policy_settings`), so the
+harness executes as many actions of a chunk as training recommended.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 
 from prismatic.serving.client import PolicyClient
 from prismatic.serving.policy import Policy
+from prismatic.vla.policy_settings import PolicySettings
 
 
 def _extras(n: int, wrist_images: Optional[Sequence[np.ndarray]], proprios: Optional[Sequence[np.ndarray]]
@@ -26,9 +29,15 @@ def _extras(n: int, wrist_images: Optional[Sequence[np.ndarray]], proprios: Opti
 
 
 class _AsksForInputs:
-    """``needs_wrist`` / ``needs_proprio`` from the model's ``inputs`` (the names ``/metadata`` uses)."""
+    """``needs_wrist`` / ``needs_proprio`` from the model's ``inputs`` (the names ``/metadata`` uses), and
+    ``execute_steps`` from its policy settings (None: a server that does not say; execute whole chunks)."""
 
     inputs: Mapping[str, str]
+    settings: Optional[PolicySettings]
+
+    @property
+    def execute_steps(self) -> Optional[int]:
+        return None if self.settings is None else self.settings.execute_steps
 
     @property
     def needs_wrist(self) -> bool:
@@ -41,12 +50,17 @@ class _AsksForInputs:
 
 class InProcessPolicy(_AsksForInputs):
     """The model's batched ``predict_action``, through the same :class:`~prismatic.serving.policy.Policy` (image
-    checks, optional centre crop, state normalization) that the server uses."""
+    checks, the checkpoint's policy settings, state normalization) that the server uses. ``center_crop`` /
+    ``execute_steps`` override the checkpoint's settings; ``unnorm_key`` None: the checkpoint's default."""
 
-    def __init__(self, model: Any, processor: Any, unnorm_key: str | None = None, center_crop: bool = False,
-                 compile: bool = False) -> None:
-        self.policy = Policy(model, processor, center_crop=center_crop, compile=compile)
+    def __init__(self, model: Any, processor: Any, unnorm_key: str | None = None, center_crop: bool | None = None,
+                 compile: bool = False, execute_steps: int | None = None) -> None:
+        self.policy = Policy(model, processor, center_crop=center_crop, execute_steps=execute_steps, compile=compile)
         self.unnorm_key = unnorm_key
+
+    @property
+    def settings(self) -> PolicySettings:
+        return self.policy.settings
 
     @property
     def inputs(self) -> dict[str, str]:
@@ -76,12 +90,26 @@ class RemotePolicy(_AsksForInputs):
         self.unnorm_key = unnorm_key
         self._pool = ThreadPoolExecutor(max_workers=max_concurrency)
         self._inputs: Optional[Mapping[str, str]] = None
+        self._settings: Optional[PolicySettings] = None
 
     @property
     def inputs(self) -> Mapping[str, str]:
         if self._inputs is None:
-            self._inputs = self.client.metadata().get("inputs") or {"image": "", "instruction": ""}
+            self._read_metadata()
         return self._inputs
+
+    @property
+    def settings(self) -> Optional[PolicySettings]:
+        """The served checkpoint's policy settings (``/metadata``), or None from a server that does not send them."""
+        if self._inputs is None:
+            self._read_metadata()
+        return self._settings
+
+    def _read_metadata(self) -> None:
+        meta = self.client.metadata()
+        self._inputs = meta.get("inputs") or {"image": "", "instruction": ""}
+        saved = meta.get("policy_settings")
+        self._settings = PolicySettings.from_dict(saved, source="/metadata policy_settings") if saved else None
 
     def act_batch(self, images: list[np.ndarray], instructions: list[str],
                   wrist_images: Optional[Sequence[np.ndarray]] = None,

@@ -20,6 +20,7 @@ from prismatic.models.hub import resolve_checkpoint
 from prismatic.models.modeling_prismatic import OpenVLAForActionPrediction
 from prismatic.models.processing_prismatic import PrismaticProcessor
 from prismatic.util.progress import transformers_bars_on_a_terminal_only
+from prismatic.vla.policy_settings import PolicySettings
 
 REQUIRED_FILES = ("config.json", "preprocessor_config.json", "tokenizer_config.json")
 STATISTICS_FILE = "dataset_statistics.json"
@@ -31,8 +32,15 @@ def save_checkpoint(
     out_dir: str | os.PathLike,
     max_shard_size: str | int = "5GB",
     overwrite: bool = False,
+    policy_settings: PolicySettings | None = None,
 ) -> Path:
-    """Save model, processor, tokenizer and ``dataset_statistics.json``; returns the final directory."""
+    """Save model, processor, tokenizer and ``dataset_statistics.json``; returns the final directory.
+
+    ``policy_settings.json`` is written from ``policy_settings`` (checked against the model's config), else from
+    the model's own when it has loaded or been given some; a released checkpoint re-saved stays without one.
+    """
+    if policy_settings is not None:
+        model.policy_settings = policy_settings  # refused here, before anything is written, if it contradicts
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass overwrite=True to replace it")
@@ -43,6 +51,8 @@ def save_checkpoint(
             model.save_pretrained(tmp, max_shard_size=max_shard_size)
         processor.save_pretrained(tmp)
         (tmp / STATISTICS_FILE).write_text(json.dumps(model.norm_stats, indent=2) + "\n")
+        if model.has_policy_settings:
+            model.policy_settings.save(tmp)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
@@ -80,6 +90,7 @@ def load_checkpoint(
 ) -> tuple[OpenVLAForActionPrediction, PrismaticProcessor]:
     """Model and processor from a released-layout directory or hub id. ``dataset_statistics.json``, when present, takes
     precedence over the ``norm_stats`` in ``config.json`` (the release keeps both; fine-tuning updates the file).
+    ``policy_settings.json``, when present, reaches both (``model.policy_settings``, ``processor.policy_settings``).
 
     ``load_in_8bit`` / ``load_in_4bit`` quantize the linear layers with bitsandbytes while loading (LLM.int8 / NF4;
     the LM head stays unquantized), on CUDA or on the CPU; see :func:`quantization_kwargs`.

@@ -28,6 +28,7 @@ from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_acti
 from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
 from prismatic.models.decoding import DEFAULT_MAX_PROMPT_TOKENS, CompiledDecoder, align_prompts, greedy_tokens
+from prismatic.models.policy_settings import WithPolicySettings
 from prismatic.models.precision import input_dtype
 from prismatic.models.projectors import ProprioProjector, build_projector
 from prismatic.models.sequence import first_attended_index, splice_patches
@@ -276,7 +277,7 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         return inputs
 
 
-class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
+class OpenVLAForActionPrediction(WithPolicySettings, PrismaticForConditionalGeneration):
     """A Prismatic VLM whose last ``n_action_bins`` vocabulary ids are action bins (SPEC §2, §4)."""
 
     config_class = OpenVLAConfig
@@ -360,7 +361,8 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
         return self.config.text_config.vocab_size - self.config.pad_to_multiple_of
 
     def get_unnorm_key(self, unnorm_key: str | None) -> str:
-        return resolve_unnorm_key(self.norm_stats, unnorm_key)
+        """``unnorm_key``, or the checkpoint's default (its policy settings') when None; SPEC §3 otherwise."""
+        return resolve_unnorm_key(self.norm_stats, self.default_unnorm_key if unnorm_key is None else unnorm_key)
 
     def get_action_dim(self, unnorm_key: str | None = None) -> int:
         return len(self.norm_stats[self.get_unnorm_key(unnorm_key)]["action"]["q01"])
@@ -481,7 +483,8 @@ class OpenVLAForActionPrediction(PrismaticForConditionalGeneration):
     def normalized_proprio(self, proprio: np.ndarray | torch.Tensor | None, unnorm_key: str, batch: int
                            ) -> torch.Tensor | None:
         """The raw state ``(P,)`` / ``(B, P)`` normalized with the dataset's ``proprio`` statistics, ``[B, P]``."""
-        state = normalize_proprio(proprio, self.norm_stats[unnorm_key], unnorm_key, self.config.proprio_dim, batch)
+        key = self.proprio_key(unnorm_key)
+        state = normalize_proprio(proprio, self.norm_stats[key], key, self.config.proprio_dim, batch)
         return None if state is None else torch.as_tensor(state, dtype=torch.float32, device=self.device)
 
     @torch.inference_mode()

@@ -22,6 +22,8 @@ from transformers import BatchFeature, ProcessorMixin
 from transformers.image_processing_utils import BaseImageProcessor
 
 from prismatic.models.backbones.vision.featurizer import get_vision_specs
+from prismatic.models.policy_settings import load_policy_settings
+from prismatic.vla.policy_settings import PolicySettings
 
 PIL_TO_TV_INTERPOLATION = {0: InterpolationMode.NEAREST, 1: InterpolationMode.LANCZOS, 2: InterpolationMode.BILINEAR,
                            3: InterpolationMode.BICUBIC, 4: InterpolationMode.BOX, 5: InterpolationMode.HAMMING}
@@ -180,10 +182,23 @@ class PrismaticImageProcessor(BaseImageProcessor):
 
 
 class PrismaticProcessor(ProcessorMixin):
-    """Tokenizer + image processor; called as ``processor(text, images)`` like the release."""
+    """Tokenizer + image processor; called as ``processor(text, images)`` like the release.
+
+    A checkpoint's ``policy_settings.json`` (read by :meth:`from_pretrained`) decides what inference does to a
+    camera frame before the image transform: the centre crop for a model trained on random crops
+    (:meth:`PolicySettings.inference_view`). Without the file, frames go to the transform as they are (the release).
+    """
 
     def __init__(self, image_processor: PrismaticImageProcessor | None = None, tokenizer: Any = None, **kwargs: Any) -> None:
         super().__init__(image_processor, tokenizer, **kwargs)
+        #: the checkpoint's policy settings (None: a released checkpoint, frames unchanged)
+        self.policy_settings: PolicySettings | None = None
+
+    @classmethod
+    def from_pretrained(cls, pretrained_model_name_or_path: Any, *args: Any, **kwargs: Any) -> "PrismaticProcessor":
+        processor = super().from_pretrained(pretrained_model_name_or_path, *args, **kwargs)
+        processor.policy_settings = load_policy_settings(pretrained_model_name_or_path)
+        return processor
 
     def __call__(
         self,
@@ -193,10 +208,16 @@ class PrismaticProcessor(ProcessorMixin):
         truncation: bool | None = None,
         max_length: int | None = None,
         return_tensors: str | None = "pt",
+        policy_settings: PolicySettings | None = None,
         **_: Any,
     ) -> BatchFeature:
+        """Token ids, attention mask and ``pixel_values`` for prompts and their observations. ``policy_settings``
+        overrides the checkpoint's (a server flag, say)."""
         texts = [text] if isinstance(text, str) else list(text)
         observations = self.image_processor.observations(images)
+        settings = policy_settings or self.policy_settings
+        if settings is not None:
+            observations = [[settings.inference_view(to_pil_rgb(view)) for view in views] for views in observations]
         if len(texts) != len(observations):
             what = "image" if self.image_processor.num_images_in_input == 1 else "observation (list of views)"
             raise ValueError(f"got {len(texts)} prompts and {len(observations)} {what}s; pass one {what} per prompt")

@@ -174,12 +174,23 @@ class OpenLoopChunks:
     """Steps through a chunked policy's answers, querying it when the current chunk's ``execute_steps`` actions are
     spent (see :class:`ChunkBuffer`, which holds them; ``ensemble`` averages overlapping chunks).
 
-        stepper = OpenLoopChunks(lambda: client.act(camera.read(), "pick up the cup"), execute_steps=4)
+        stepper = OpenLoopChunks.from_server(client, lambda: client.act(camera.read(), "pick up the cup"))
         while running: robot.apply(stepper.next_action())
+
+    :meth:`from_server` executes as many actions per chunk as the served checkpoint's policy settings recommend
+    (``/metadata`` ``execute_steps``); ``execute_steps=N`` overrides them.
     """
 
     def __init__(self, query: Any, execute_steps: int | None = None, ensemble: bool = False) -> None:
         self.query, self.buffer = query, ChunkBuffer(execute_steps, ensemble)
+
+    @classmethod
+    def from_server(cls, client: "PolicyClient", query: Any, execute_steps: int | None = None,
+                    ensemble: bool = False) -> "OpenLoopChunks":
+        """``execute_steps`` None: the served checkpoint's (``/metadata``; a server that does not say: all K)."""
+        if execute_steps is None:
+            execute_steps = client.metadata().get("execute_steps")
+        return cls(query, execute_steps, ensemble)
 
     def next_action(self) -> np.ndarray:
         if self.buffer.needs_query:

@@ -15,8 +15,10 @@
 ``DIR`` is a checkpoint in the released layout (SPEC §4), or a hub id (``openvla/openvla-7b``: the local cache
 first, ``HF_HUB_OFFLINE=1`` honoured). The server binds loopback unless ``--host`` says
 otherwise; on any other address, set an API key (``--api_key`` or the ``OPENVLA_API_KEY`` environment variable, which
-keeps it out of the process list). ``--center_crop`` is for models trained with image augmentation. Boolean flags may
-be given bare (``--load_in_8bit``) or with a value (``--load_in_8bit true``).
+keeps it out of the process list). What the model needs to act -- the centre crop of a model trained with image
+augmentation, how many actions of a chunk to execute -- comes from the checkpoint's ``policy_settings.json``;
+``--center_crop true|false`` and ``--execute_steps N`` override it (the log says so). Boolean flags may be given
+bare (``--load_in_8bit``) or with a value (``--load_in_8bit true``).
 
 Nothing here imports TensorFlow; torch, the model and uvicorn load only when a policy is loaded or served.
 """
@@ -55,7 +57,8 @@ class DeployConfig:
     device: str = "auto"                                # auto (cuda if available) | cpu | cuda | cuda:N
     threads: int = 0                                    # torch CPU threads (0: torch's default, one per core)
 
-    center_crop: bool = False                           # Centre crop of area 0.9 (models trained with augmentation)
+    center_crop: Optional[bool] = None                  # Centre crop of area 0.9 (default: the checkpoint's setting)
+    execute_steps: Optional[int] = None                 # Actions per chunk to execute (default: the checkpoint's)
     max_batch_size: int = 8                             # Concurrent requests are micro-batched up to this size
     max_body_bytes: int = 20 * 1024 * 1024              # Larger request bodies get 413
     max_image_side: int = 2048                          # Larger images get 413
@@ -104,6 +107,10 @@ def load_policy(cfg: DeployConfig) -> Any:
 
         torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
+    if device.startswith("cuda"):
+        from prismatic.util.cuda_setup import configure_cuda
+
+        configure_cuda()  # TF32 for the fp32 paths, expandable allocator segments
     dtype = resolve_dtype(cfg.dtype, device)
     w8a8 = W8A8 in (cfg.dtype, cfg.vision_dtype)
     if w8a8 and (cfg.load_in_8bit or cfg.load_in_4bit or device != "cpu"):
@@ -129,8 +136,12 @@ def load_policy(cfg: DeployConfig) -> Any:
 
         fast, line = cpu_bf16_report()
         (logger.info if fast else logger.warning)(line)
-    policy = Policy(model, processor, center_crop=cfg.center_crop, max_batch_size=cfg.max_batch_size,
-                    name=display_name(cfg.openvla_path), compile=cfg.compile)
+    policy = Policy(model, processor, center_crop=cfg.center_crop, execute_steps=cfg.execute_steps,
+                    max_batch_size=cfg.max_batch_size, name=display_name(cfg.openvla_path), compile=cfg.compile)
+    settings = policy.settings
+    logger.info("policy settings%s: cameras %s, center crop %s, chunk %d (execute %d), default unnorm_key %s",
+                "" if model.has_policy_settings else " (none saved: the release's defaults)", settings.camera_names,
+                settings.center_crop, settings.action_chunk, settings.execute_steps, settings.unnorm_key)
     if cfg.warmup:
         logger.info("warm-up prediction took %.2f s", policy.warmup())
     return policy
@@ -148,7 +159,7 @@ def build_app(cfg: DeployConfig, policy: Any = None) -> Any:
 
 def expand_bare_flags(argv: Sequence[str], config_class: type = DeployConfig) -> list[str]:
     """``--flag`` for a boolean field, with no value after it, becomes ``--flag=true`` (draccus wants a value)."""
-    bools = {f.name for f in dataclasses.fields(config_class) if f.type in (bool, "bool")}
+    bools = {f.name for f in dataclasses.fields(config_class) if f.type in (bool, "bool", "Optional[bool]")}
     out = []
     for i, arg in enumerate(argv):
         name = arg[2:] if arg.startswith("--") else None

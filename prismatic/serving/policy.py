@@ -21,7 +21,6 @@ import torch
 
 from prismatic.models.precision import part_precisions
 from prismatic.vla.prompting import vla_prompt
-from prismatic.vla.datasets.image_ops import DEFAULT_CROP_AREA, center_crop
 
 logger = logging.getLogger(__name__)
 
@@ -83,11 +82,28 @@ class _Request:
     future: Future = field(default_factory=Future)
 
 
+@dataclass
+class _Call:
+    """A function to run on the worker thread (the warm-up: compiled graphs and CUDA-graph trees are per thread)."""
+
+    fn: Any
+    future: Future = field(default_factory=Future)
+
+    def run(self) -> None:
+        if self.future.set_running_or_notify_cancel():
+            try:
+                self.future.set_result(self.fn())
+            except BaseException as exc:  # noqa: BLE001 - goes back to the caller
+                self.future.set_exception(exc)
+
+
 class Policy:
     """One model + processor, safe to call from many threads; returns un-normalized actions.
 
-    ``center_crop`` applies the centre crop of area ``crop_area`` (SPEC §5) that models trained with image
-    augmentation expect. ``max_batch_size`` bounds micro-batches (1 serializes requests one by one);
+    What the model needs to act comes from its checkpoint's policy settings (``model.policy_settings``:
+    :mod:`prismatic.vla.policy_settings`), e.g. the centre crop of a model trained with image augmentation.
+    ``center_crop`` / ``crop_area`` / ``execute_steps``, when given, override the checkpoint's, and each override
+    is logged. ``max_batch_size`` bounds micro-batches (1 serializes requests one by one);
     ``max_queue`` bounds waiting requests (more raise :class:`PolicyBusyError`). ``compile`` runs the compiled
     decoder (``predict_action(compile=True)``); micro-batches are then padded to a power of two so that only
     :attr:`batch_buckets` sizes ever compile, and :meth:`warmup` compiles them all before the first request.
@@ -98,8 +114,9 @@ class Policy:
         model: Any,
         processor: Any,
         *,
-        center_crop: bool = False,
-        crop_area: float = DEFAULT_CROP_AREA,
+        center_crop: bool | None = None,
+        crop_area: float | None = None,
+        execute_steps: int | None = None,
         max_batch_size: int = 8,
         max_queue: int = 256,
         name: str | None = None,
@@ -109,19 +126,30 @@ class Policy:
             raise ValueError(f"max_batch_size must be >= 1, got {max_batch_size}")
         self.model = model
         self.processor = processor
-        self.center_crop = center_crop
-        self.crop_area = crop_area
+        self.settings, overridden = model.policy_settings.override(
+            center_crop=center_crop, crop_area=crop_area, execute_steps=execute_steps)
+        for name, (was, now) in overridden.items():
+            logger.info("policy setting %s: %r (the checkpoint's %r, overridden)", name, now, was)
         self.max_batch_size = max_batch_size
         self.compile = compile
         self.name = name or str(getattr(model.config, "_name_or_path", "") or type(model).__name__)
         self.precision = model_precision(model)
-        self._queue: queue.Queue[_Request | None] = queue.Queue(maxsize=max_queue)
+        self._queue: queue.Queue[_Request | _Call | None] = queue.Queue(maxsize=max_queue)
         self._model_lock = threading.Lock()
         self._start_lock = threading.Lock()
         self._worker: threading.Thread | None = None
         self._closed = False
 
     # === What the model offers ===
+    @property
+    def center_crop(self) -> bool:
+        return self.settings.center_crop
+
+    @property
+    def execute_steps(self) -> int:
+        """Actions of each chunk the checkpoint recommends executing open-loop before the next query."""
+        return self.settings.execute_steps
+
     @property
     def unnorm_keys(self) -> list[str]:
         return sorted(self.model.norm_stats)
@@ -192,7 +220,9 @@ class Policy:
             "compiled": self.compile,
             "device": str(self.device),
             "center_crop": self.center_crop,
+            "execute_steps": self.execute_steps,
             "max_batch_size": self.max_batch_size,
+            "policy_settings": self.settings.to_dict(),
         }
 
     # === Direct (synchronous) prediction ===
@@ -213,9 +243,9 @@ class Policy:
             raise ValueError(f"need one wrist image and one proprio per image ({len(images)}), got {len(wrists)} "
                              f"and {len(states)}")
         extras = [self.check_inputs(w, s) for w, s in zip(wrists, states)]
-        frames: list[Any] = [self._prepare(check_image(img)) for img in images]
+        frames: list[Any] = [check_image(img) for img in images]
         if self.num_images > 1:
-            frames = [[frame, self._prepare(wrist)] for frame, (wrist, _) in zip(frames, extras)]
+            frames = [[frame, wrist] for frame, (wrist, _) in zip(frames, extras)]
         state = np.stack([s for _, s in extras]) if self.proprio_dim else None
         prompts = [vla_prompt(text) for text in instructions]
         n = len(prompts)
@@ -224,7 +254,8 @@ class Policy:
             frames, prompts = frames + [frames[-1]] * (size - n), prompts + [prompts[-1]] * (size - n)
             state = None if state is None else np.concatenate([state, np.repeat(state[-1:], size - n, 0)])
         with self._model_lock:
-            inputs = self.processor(prompts, frames).to(self.device)
+            # the processor applies the settings' inference view (the centre crop), the one place that does
+            inputs = self.processor(prompts, frames, policy_settings=self.settings).to(self.device)
             kwargs = {"proprio": state} if state is not None else {}
             if self.compile:
                 kwargs["compile"] = True
@@ -243,24 +274,30 @@ class Policy:
         selection, CUDA context, the thread pool); a compiled policy also compiles every batch bucket here. Returns
         its seconds.
 
-        ``in_worker``: through the batching thread, where a server's requests run (the default); ``False`` in the
-        calling thread, for callers that only use :meth:`predict` (the evaluation harness), so that no second thread
+        ``in_worker``: every bucket on the batching thread, where a server's requests run (the default: compiled
+        graphs, CUDA-graph trees included, are recorded per thread, so a bucket warmed elsewhere would be recorded
+        again by the first real request); ``False`` in the calling thread, for callers that only use
+        :meth:`predict` (the evaluation harness), so that no second thread
         ever runs torch beside them: two threads' intra-op pools on a 2-core machine can starve each other.
         """
         start = time.perf_counter()
         gray = np.full((224, 224, 3), 128, np.uint8)
         wrist = gray if self.num_images > 1 else None
         state = np.zeros(self.proprio_dim) if self.proprio_dim else None
-        if in_worker:
-            self.act(gray, "warm up", self.unnorm_keys[0], timeout=timeout, image_wrist=wrist, proprio=state)
-        sizes = self.batch_buckets if self.compile else [1]
-        for size in sizes[1:] if in_worker else sizes:
-            self.predict([gray] * size, ["warm up"] * size, self.unnorm_keys[0],
-                         None if wrist is None else [wrist] * size, None if state is None else [state] * size)
-        return time.perf_counter() - start
 
-    def _prepare(self, image: np.ndarray) -> np.ndarray:
-        return center_crop(image, self.crop_area) if self.center_crop else image
+        def run_buckets() -> None:
+            for size in self.batch_buckets if self.compile else [1]:
+                self.predict([gray] * size, ["warm up"] * size, self.unnorm_keys[0],
+                             None if wrist is None else [wrist] * size, None if state is None else [state] * size)
+
+        if in_worker:  # every bucket on the thread that serves requests, so nothing is recorded again there
+            call = _Call(run_buckets)
+            self._ensure_worker()
+            self._queue.put(call, timeout=timeout)
+            call.future.result(timeout=timeout)
+        else:
+            run_buckets()
+        return time.perf_counter() - start
 
     # === Queued (micro-batched) prediction ===
     def submit(self, image: np.ndarray, instruction: str, unnorm_key: str | None = None,
@@ -312,7 +349,10 @@ class Policy:
             first = self._queue.get()
             if first is None:
                 return
-            batch = [first]
+            if isinstance(first, _Call):
+                first.run()
+                continue
+            batch, call = [first], None
             stop = False
             while len(batch) < self.max_batch_size:
                 try:
@@ -322,11 +362,16 @@ class Policy:
                 if nxt is None:
                     stop = True
                     break
+                if isinstance(nxt, _Call):  # after the requests that came before it
+                    call = nxt
+                    break
                 batch.append(nxt)
             # Cancelled futures (a client that went away) are dropped before any work is done for them.
             live = [r for r in batch if r.future.set_running_or_notify_cancel()]
             for key in dict.fromkeys(r.unnorm_key for r in live):
                 self._serve_group([r for r in live if r.unnorm_key == key])
+            if call is not None:
+                call.run()
             if stop:
                 return
 

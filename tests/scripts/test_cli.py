@@ -26,6 +26,7 @@ HELP = {
     "scripts/convert_to_rlds.py": "--episodes",
     "scripts/count_params.py": "--lora-rank",
     "scripts/eval_inference_variants.py": "--variants",
+    "scripts/eval_libero.py": "--trials",
     "scripts/export_hf.py": "--checkpoint",
     "scripts/make_tiny_rlds.py": "--size",
     "scripts/make_tiny_tokenizer.py": "--vocab-size",

@@ -101,6 +101,11 @@ def test_the_harness_executes_chunks_open_loop() -> None:
                        progress=False, execute_steps=3)
     assert results["tasks"]["drawer-open-v3"]["mean_episode_length"] == steps
     assert policy.queries == steps // 3
+    # a policy that says how many to execute (its checkpoint's policy settings) needs no argument
+    policy = CountingChunkPolicy(chunk=4)
+    policy.execute_steps = 2
+    evaluate(policy, ["drawer-open-v3"], episodes_per_task=1, max_steps=steps, n_parallel_envs=1, progress=False)
+    assert policy.queries == steps // 2
 
 
 def test_the_harness_ensembles_overlapping_chunks() -> None:
@@ -117,3 +122,30 @@ def test_the_harness_ensembles_overlapping_chunks() -> None:
     (plain, plain_queries), (averaged, averaged_queries) = run(False), run(True)
     assert plain_queries == averaged_queries == 6  # the same query rate
     assert plain != averaged
+
+
+def test_open_loop_chunks_from_a_server_execute_what_the_checkpoint_says(chunked_policy) -> None:
+    """``OpenLoopChunks.from_server`` reads ``execute_steps`` off ``/metadata`` (the checkpoint's policy settings);
+    an explicit value overrides it, and a server that does not say gets whole chunks."""
+    from types import SimpleNamespace
+
+    from prismatic.vla.policy_settings import PolicySettings
+
+    model = chunked_policy.model
+    model.policy_settings = PolicySettings.from_model_config(model.config).override(execute_steps=2)[0]
+    try:
+        served = Policy(model, chunked_policy.processor)  # what deploy.py builds from the checkpoint
+        client = SimpleNamespace(metadata=served.metadata)  # PolicyClient.metadata(): the JSON of /metadata
+        calls = []
+
+        def query():
+            calls.append(1)
+            return np.zeros((CHUNK, 7)) + len(calls)
+
+        stepper = OpenLoopChunks.from_server(client, query)
+        assert [stepper.next_action()[0] for _ in range(4)] == [1, 1, 2, 2] and served.metadata()["execute_steps"] == 2
+        assert OpenLoopChunks.from_server(client, query, execute_steps=1).buffer.execute_steps == 1
+        released = SimpleNamespace(metadata=lambda: {"action_chunk": CHUNK})
+        assert OpenLoopChunks.from_server(released, query).buffer.execute_steps is None
+    finally:
+        model.policy_settings = None

@@ -24,7 +24,7 @@ from prismatic.vla.prompting import vla_prompt
 from prismatic.serving import PolicyClient
 from prismatic.serving.app import parse_act_request, ApiError
 from prismatic.serving.policy import Policy, check_image
-from prismatic.vla.datasets.image_ops import center_crop
+from prismatic.vla.image_ops import center_crop
 
 ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "vla_scripts" / "deploy.py"

@@ -19,7 +19,7 @@ import numpy as np
 
 from prismatic.eval.libero.preprocess import GRIPPER_OPEN_1, GRIPPER_RAW
 from prismatic.eval.libero.suites import base_suite, max_steps_for
-from prismatic.vla.datasets.image_ops import DEFAULT_CROP_AREA
+from prismatic.vla.image_ops import DEFAULT_CROP_AREA
 
 #: the release's settle time and no-op action (arm still, gripper open in LIBERO's -1 = open convention)
 NUM_STEPS_WAIT = 10

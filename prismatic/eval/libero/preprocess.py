@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from prismatic.vla.datasets.image_ops import DEFAULT_CROP_AREA, rotate_180
+from prismatic.vla.image_ops import DEFAULT_CROP_AREA, rotate_180
 
 #: the two cameras the release (primary) and OpenVLA-OFT (primary + wrist) feed their models
 PRIMARY_CAMERA = "agentview_image"
@@ -50,7 +50,7 @@ def release_center_crop(image: np.ndarray, crop_area: float = DEFAULT_CROP_AREA)
     (each side scaled by ``sqrt(crop_area)``, in normalized coordinates), sampled bilinearly back to ``H x W`` as
     ``tf.image.crop_and_resize`` does, on ``[0, 1]`` floats, converted back with TF's ``x * 255.5`` truncation.
 
-    Differs from :func:`prismatic.vla.datasets.image_ops.center_crop` (a PIL crop on a whole-pixel box) by up to a
+    Differs from :func:`prismatic.vla.image_ops.center_crop` (a PIL crop on a whole-pixel box) by up to a
     few grey levels; this one gives the release's pixels."""
     if not 0.0 < crop_area <= 1.0:
         raise ValueError(f"crop_area must lie in (0, 1], got {crop_area}")

@@ -137,13 +137,16 @@ def evaluate(
          "mean_success_rate", "mean_success_stderr", "episodes_per_task", "seed", "wall_seconds"}
 
     ``stderr`` is the binomial standard error of a task's rate; the mean's is ``sqrt(sum stderr^2) / #tasks``.
-    A policy that answers chunks ``[B, K, 4]`` has the first ``execute_steps`` (default: all ``K``) actions of each
-    chunk executed open-loop before the episode queries it again; ``ensemble`` executes at each step the mean of the
+    A policy that answers chunks ``[B, K, 4]`` has the first ``execute_steps`` (default: the policy's own
+    ``execute_steps``, its checkpoint's setting, else all ``K``) actions of each chunk executed open-loop before the
+    episode queries it again; ``ensemble`` executes at each step the mean of the
     predictions for it of the chunks that cover it (:class:`~prismatic.serving.client.ChunkBuffer`). For a policy
     that sees the wrist camera (``needs_wrist``), the envs render it too and the videos show it to the right of the
     primary view.
     """
     tasks = list(tasks)
+    if execute_steps is None:
+        execute_steps = getattr(policy, "execute_steps", None)
     wrist = _needs(policy, "wrist")
     primary = bool(getattr(policy, "needs_image", True)) or video_dir is not None  # frames unless it says not
     instructions = {task: instruction_for(task) for task in tasks}

@@ -167,8 +167,11 @@ class Variant:
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
-        """The ``vla_scripts/train.py`` flags of this variant (head, chunk, cameras, state size, recipe changes)."""
-        args = ["--vla.action_head", self.head, "--vla.action_chunk", str(self.chunk)]
+        """The ``vla_scripts/train.py`` flags of this variant (head, chunk and execute steps, cameras, state size,
+        recipe changes)."""
+        args = ["--vla.action_head", self.head, "--vla.action_chunk", str(self.chunk),
+                # saved in the checkpoint's policy settings, so every consumer executes as many per query
+                "--vla.execute_steps", str(self.execute_steps or self.chunk)]
         if self.wrist:
             args += ["--vla.camera_views", "[primary, wrist]"]
         if self.proprio:

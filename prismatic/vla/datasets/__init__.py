@@ -1,6 +1,6 @@
 """The VLA data pipeline: RLDS / Open X-Embodiment datasets read with tensorflow-datasets, fed to PyTorch.
 
-Nothing is imported eagerly: ``import prismatic.vla.datasets.image_ops`` (used by inference code) pulls in neither
+Nothing is imported eagerly: ``import prismatic.vla.datasets.statistics_file`` (used by inference code) pulls in neither
 TensorFlow nor torch, and TensorFlow loads only when an RLDS pipeline is built. The names below resolve lazily.
 """
 
@@ -19,8 +19,8 @@ _EXPORTS = {
     "save_dataset_statistics": "prismatic.vla.datasets.statistics_file",
     "load_dataset_statistics": "prismatic.vla.datasets.statistics_file",
     "select_statistics": "prismatic.vla.datasets.statistics_file",
-    "center_crop": "prismatic.vla.datasets.image_ops",
-    "rotate_180": "prismatic.vla.datasets.image_ops",
+    "center_crop": "prismatic.vla.image_ops",
+    "rotate_180": "prismatic.vla.image_ops",
     "make_dataset_from_rlds": "prismatic.vla.datasets.rlds.dataset",
     "make_interleaved_dataset": "prismatic.vla.datasets.rlds.dataset",
 }

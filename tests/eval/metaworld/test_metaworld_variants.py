@@ -20,8 +20,9 @@ def test_names_and_flags() -> None:
     # every field spelled out: the first release's configuration stays itself whatever the quick start's defaults
     assert default.quickstart_args() == ["--head", "tokens", "--action-chunk", "1", "--execute-steps", "1",
                                          "--no-wrist", "--no-proprio"]
-    assert full.train_args() == ["--vla.action_head", "l1", "--vla.action_chunk", "8", "--vla.camera_views",
-                                 "[primary, wrist]", "--vla.proprio_dim", "4"]
+    # the execute steps train into the checkpoint's policy settings, where every consumer reads them
+    assert full.train_args() == ["--vla.action_head", "l1", "--vla.action_chunk", "8", "--vla.execute_steps", "4",
+                                 "--vla.camera_views", "[primary, wrist]", "--vla.proprio_dim", "4"]
     assert Variant(wrist=True).name == "metaworld-wrist" and Variant("l1", 8, 8) == Variant("l1", 8)
     constant = Variant(wrist=True, lr_schedule="constant")
     assert constant.name == constant.run_name == "metaworld-wrist-constant-lr" and not constant.is_first_release

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from prismatic.vla.datasets.image_ops import center_crop, center_crop_box, rotate_180
+from prismatic.vla.image_ops import center_crop, center_crop_box, rotate_180
 
 
 def test_center_crop_box_keeps_the_area_and_is_centred() -> None:
@@ -51,12 +51,12 @@ def test_rotate_180() -> None:
 
 def test_inference_imports_pull_in_no_tensorflow() -> None:
     # The top-level package's __init__ (HF registration) is stubbed out: this checks the data package alone.
-    root = Path(__file__).resolve().parents[3]
+    root = Path(__file__).resolve().parents[2]
     code = (
         "import sys, types\n"
         f"pkg = types.ModuleType('prismatic'); pkg.__path__ = [{str(root / 'prismatic')!r}]\n"
         "sys.modules['prismatic'] = pkg\n"
-        "import prismatic.vla.datasets.image_ops, prismatic.vla.datasets.statistics_file, prismatic.vla.datasets\n"
+        "import prismatic.vla.image_ops, prismatic.vla.policy_settings, prismatic.vla.datasets.statistics_file, prismatic.vla.datasets\n"
         "from prismatic.vla.datasets import center_crop, normalize\n"
         "assert 'tensorflow' not in sys.modules, 'tensorflow imported'\n"
     )
