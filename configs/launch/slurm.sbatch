@@ -3,7 +3,7 @@
 #   sbatch configs/launch/slurm.sbatch                                   (from the repository root)
 #   CONFIG=configs/ablations/bridge-dinosiglip.yaml sbatch --nodes 1 configs/launch/slurm.sbatch --run_id bridge-1
 # Arguments after the file name are draccus overrides. One torchrun per node; torchrun starts the 8 ranks.
-# Resubmitting with `--resume true` continues from the latest complete checkpoint (same number of ranks).
+# Resubmitting with `--resume true` continues from the latest complete checkpoint, on any number of ranks (README).
 #SBATCH --job-name=openvla
 #SBATCH --nodes=8
 #SBATCH --ntasks-per-node=1

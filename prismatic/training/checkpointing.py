@@ -8,7 +8,14 @@ One step directory holds
 - ``rank-XXXXX.json`` and ``rank-XXXXX.pt``: what differs per rank: the position of its data stream and the
   Python / NumPy RNG (JSON), the torch CPU RNG and the RNG of its own accelerator (tensors only, so they load with
   ``weights_only=True``: no pickle from a run directory is ever executed).
-- ``trainer_state.json``: what all ranks share: step, scheduler, world size, format version.
+- ``trainer_state.json``: what all ranks share: step, scheduler, world size, format version, and the data
+  stream's position in a form that does not depend on the number of ranks (``data_position``: samples of each
+  dataset the job consumed; prismatic.vla.datasets.stream_position).
+
+A checkpoint loads on any number of ranks: DCP reshards the model, optimizer and average at load, each rank reading
+only the slices of its own shards. On the world size that wrote it every rank also gets back its data offset and
+RNG (the exact resume); on another, :meth:`CheckpointManager.load` returns no rank state and the trainer re-deals
+the data stream from ``data_position`` (prismatic.training.resharding).
 
 Every rank writes into ``.step-XXXXXXX.tmp`` (all ranks must see one file system, as on any cluster with shared
 storage); after every file is fsynced and every rank has arrived, rank 0 renames it, so a crash or a kill mid-save
@@ -245,26 +252,16 @@ class CheckpointManager:
         return state
 
     @staticmethod
-    def check_world_size(path: Path, world: int) -> dict[str, Any]:
-        """Refuse, before any step, to resume on another number of ranks (each rank's data position is its own)."""
-        state = CheckpointManager.read_trainer_state(path)
-        if state["world_size"] != world:
-            raise ValueError(
-                f"checkpoint {path} was written by {state['world_size']} ranks and this run has {world}: each rank "
-                f"resumes its own slice of the data stream, which another world size would change. Resume with "
-                f"{state['world_size']} ranks (torchrun --nnodes x --nproc_per_node = {state['world_size']}), or "
-                f"export the checkpoint (scripts/export_hf.py) and start a new run from it with --pretrained_checkpoint")
-        return state
-
-    @staticmethod
     def load(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer | None,
              device: torch.device | None = None, extra: dict[str, dict[str, torch.Tensor]] | None = None
-             ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Load this rank's shards into ``model`` / ``optimizer`` / ``extra`` and restore its RNG (collective).
+             ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+        """Load this rank's shards into ``model`` / ``optimizer`` / ``extra``, resharded when the checkpoint was
+        written on another number of ranks, and restore this rank's RNG when it was not (collective).
 
-        Returns ``(trainer_state, rank_state)``; the caller restores the scheduler and the data stream from them.
+        Returns ``(trainer_state, rank_state)``, ``rank_state`` None on another world size (no rank's offset
+        applies there); the caller restores the scheduler and the data stream from them.
         """
-        trainer_state = CheckpointManager.check_world_size(path, world_size())
+        trainer_state = CheckpointManager.read_trainer_state(path)
         trainable_only = trainer_state["trainable_only"]
         state = model_optimizer_state(model, optimizer, trainable_only, extra)
         safe_load(state, path / "dcp")
@@ -273,6 +270,8 @@ class CheckpointManager:
         if optimizer is not None:
             set_optimizer_state_dict(model, optimizer, state["optim"],
                                      options=StateDictOptions(ignore_frozen_params=trainable_only))
+        if trainer_state["world_size"] != world_size():
+            return trainer_state, None
         me = rank()
         rank_state = json.loads((path / f"rank-{me:05d}.json").read_text())
         set_rng_state(rank_state.pop("rng"), load_tensors(path / f"rank-{me:05d}.pt"), device)

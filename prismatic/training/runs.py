@@ -24,12 +24,35 @@ from prismatic.training.model_init import (
     with_stage,
 )
 from prismatic.util.jsonable import to_jsonable
+from prismatic.vla.policy_settings import PolicySettings
 
 _log = logging.getLogger(__name__)
 
 RUN_CONFIG = "run_config.json"
-#: VLA fields a resumed run may change (they only decide when to stop or how often to save)
-RESUMABLE_CHANGES = {"max_steps", "epochs", "target_action_accuracy", "accuracy_window"}
+#: VLA fields a resumed run may change (they only decide when to stop or how often to save, or, for the per-device
+#: batch, how the same global batch is split: a resume on another number of ranks may need another)
+RESUMABLE_CHANGES = {"max_steps", "epochs", "target_action_accuracy", "accuracy_window", "execute_steps",
+                     "per_device_batch_size"}
+#: action encodings whose last dimension is SPEC §3's absolute gripper (1 = open, 0 = closed)
+ABSOLUTE_GRIPPER_ENCODINGS = ("EEF_POS", "EEF_POS_GRIPPER")
+
+
+def gripper_convention(dataset_names: list[str]) -> str:
+    """The gripper convention of the mixture's standardized actions: SPEC §3's absolute one for end-effector
+    datasets (and for datasets this process has not registered), ``raw`` when any dataset is of another encoding."""
+    from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS
+
+    encodings = {getattr(OXE_DATASET_CONFIGS.get(n, {}).get("action_encoding"), "name", "EEF_POS")
+                 for n in dataset_names}
+    return "absolute_open_1" if encodings <= set(ABSOLUTE_GRIPPER_ENCODINGS) else "raw"
+
+
+def training_policy_settings(vla: VLAConfig, image_size: int, dataset_names: list[str]) -> PolicySettings:
+    """What a run of ``vla`` on these datasets implies for acting (written into the run dir and every export)."""
+    return PolicySettings.from_training(
+        camera_views=vla.camera_views, image_size=image_size, image_aug=vla.image_aug, proprio_dim=vla.proprio_dim,
+        action_head=vla.action_head, action_chunk=vla.action_chunk, execute_steps=vla.execute_steps,
+        dataset_names=dataset_names, gripper=gripper_convention(dataset_names))
 
 
 def save_run_config(run_dir: Path, cfg: Any) -> None:
@@ -120,4 +143,5 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     stats = json.loads((run_dir / "dataset_statistics.json").read_text())
     model.norm_stats = {**model.norm_stats, **stats}
     model.config.norm_stats = model.norm_stats
-    return save_checkpoint(model.eval(), processor, out_dir, overwrite=overwrite)
+    settings = training_policy_settings(vla, int(model.config.image_sizes[0]), list(stats))
+    return save_checkpoint(model.eval(), processor, out_dir, overwrite=overwrite, policy_settings=settings)

@@ -22,7 +22,7 @@ from torch.utils.data import DataLoader
 
 from prismatic.conf.vla import VLAConfig
 from prismatic.models.action_heads import PARALLEL_HEADS
-from prismatic.training import distributed
+from prismatic.training import distributed, resharding
 from prismatic.training.checkpointing import CheckpointManager
 from prismatic.training.distributed import DistributedContext
 from prismatic.training.ema import EMA_KEY, WeightEMA
@@ -30,7 +30,8 @@ from prismatic.training.fsdp import FSDPStrategy
 from prismatic.training.metrics import ActionMetrics, MetricsLogger
 from prismatic.training.model_init import build_quantized_model, build_sharded_model
 from prismatic.training.optim import build_optimizer, build_scheduler
-from prismatic.training.runs import check_resume_compatible, export_run, save_run_config
+from prismatic.training.prefetch import BatchPrefetcher
+from prismatic.training.runs import check_resume_compatible, export_run, save_run_config, training_policy_settings
 from prismatic.training.stages import count_parameters
 from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets import IGNORE_INDEX, PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
@@ -70,12 +71,8 @@ class TrainConfig:
 
 
 def gradient_accumulation(vla: VLAConfig, world_size: int) -> int:
-    """Global batch = per-device batch x world size x accumulation steps."""
-    per_step = vla.per_device_batch_size * world_size
-    if vla.global_batch_size % per_step:
-        raise ValueError(f"global_batch_size={vla.global_batch_size} is not divisible by per_device_batch_size="
-                         f"{vla.per_device_batch_size} x world_size={world_size}; change one of them")
-    return vla.global_batch_size // per_step
+    """Global batch = per-device batch x world size x accumulation steps (an error names what to pass if none fits)."""
+    return resharding.batch_split(vla.global_batch_size, vla.per_device_batch_size, world_size)
 
 
 def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, micro_batches: Sequence[dict[str, Any]],
@@ -93,10 +90,11 @@ def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, mic
     per_rank = (supervised / world_size).float()
     for i, batch in enumerate(micro_batches):
         with strategy.no_gradient_sync(model, enabled=i < len(micro_batches) - 1):
-            extra = {k: batch[k].to(device) for k in ("actions", "proprio") if k in batch}
-            out = model(input_ids=batch["input_ids"].to(device), attention_mask=batch["attention_mask"].to(device),
-                        pixel_values=batch["pixel_values"].to(device), labels=batch["labels"].to(device),
-                        num_items_in_batch=per_rank, **extra)
+            # asynchronous host-to-device copies (from pinned memory on CUDA: see micro_batch_stream)
+            inputs = {k: batch[k].to(device, non_blocking=True) for k in ("input_ids", "attention_mask",
+                                                                            "pixel_values", "labels", "actions",
+                                                                            "proprio") if k in batch}
+            out = model(**inputs, num_items_in_batch=per_rank)
             out.loss.backward()
         if out.action_outputs is not None:  # a parallel head
             metrics.add_parallel(out.action_outputs, out.action_labels, batch["dataset_ids"], out.loss.detach() * per_rank)
@@ -122,8 +120,9 @@ def check_proprio_dim(statistics: dict[str, Any], proprio_dim: int) -> None:
 
 def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, processor: Any, image_size: int,
                   ctx: DistributedContext) -> RLDSDataset:
-    """This rank's data stream. Rank 0 goes first, so on a cache miss only it computes the statistics; the other
-    ranks wait at a barrier and then read its cache."""
+    """This rank's data stream. Rank 0 goes first, so on a cache miss only it computes the statistics (hours on a
+    large mixture); the other ranks wait for it (:func:`distributed.main_first`: not under NCCL's timeout) and then
+    read its cache."""
 
     placeholder = processor.tokenizer.pad_token_id if vla.action_head in PARALLEL_HEADS else None
 
@@ -141,21 +140,25 @@ def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, proce
             frame_transform_threads=cfg.data_threads, prefetch=max(2, cfg.data_threads),
         )
 
-    if ctx.is_main:
-        dataset = make()
-        distributed.barrier()
-    else:
-        distributed.barrier()
+    with distributed.main_first("its dataset statistics"):
         dataset = make()
     return dataset
 
 
-def micro_batch_stream(dataset: RLDSDataset, vla: VLAConfig, processor: Any, metrics: ActionMetrics
-                       ) -> Iterator[dict[str, Any]]:
+def micro_batch_stream(dataset: RLDSDataset, vla: VLAConfig, processor: Any, metrics: ActionMetrics,
+                       device: torch.device) -> BatchPrefetcher:
+    """Collated micro-batches. On CUDA they are made on a background thread (the per-sample transforms, tokenizing
+    and collating) and pinned, so the GPU does not wait for them and their copies are asynchronous; on the CPU, on
+    this thread, as before (the same batches either way: tests/training/test_prefetch*.py)."""
     collator = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)
-    for batch in DataLoader(dataset, batch_size=vla.per_device_batch_size, collate_fn=collator, num_workers=0):
-        batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
-        yield batch
+
+    def batches() -> Iterator[dict[str, Any]]:
+        for batch in DataLoader(dataset, batch_size=vla.per_device_batch_size, collate_fn=collator, num_workers=0):
+            batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
+            yield batch
+
+    cuda = device.type == "cuda"
+    return BatchPrefetcher(batches, dataset, pin=cuda, threaded=cuda)
 
 
 def train(cfg: TrainConfig) -> Path:
@@ -170,7 +173,8 @@ def train(cfg: TrainConfig) -> Path:
         check_resume_compatible(run_dir, cfg)
         if ckpts.latest() is None:
             raise FileNotFoundError(f"--resume: {run_dir} has no complete checkpoint under checkpoints/")
-        CheckpointManager.check_world_size(ckpts.latest(), ctx.world_size)  # before any model or data work
+        # before any model or data work; another world size reshards and re-deals the data (training/resharding.py)
+        saved_world_size = resharding.check_resumable(ckpts.latest(), ctx.world_size)["world_size"]
     elif ckpts.latest() is not None:
         raise FileExistsError(f"{run_dir} already has checkpoints: pass --resume to continue it or choose a new --run_id")
     accumulation = gradient_accumulation(vla, ctx.world_size)
@@ -182,9 +186,8 @@ def train(cfg: TrainConfig) -> Path:
     torch.manual_seed(cfg.seed)
     strategy = FSDPStrategy(vla.train_strategy, vla.enable_mixed_precision_training, vla.reduce_in_full_precision,
                             vla.enable_gradient_checkpointing)
-    if vla.quantize_4bit:
-        model, processor = build_quantized_model(vla, cfg.pretrained_checkpoint, ctx.world_size)
-        model = strategy.shard(model, ctx.device, ctx.world_size)
+    if vla.quantize_4bit:  # one GPU, not sharded: FSDP would turn the 4-bit weights into DTensors gathered every step
+        model, processor = build_quantized_model(vla, cfg.pretrained_checkpoint, ctx.world_size, ctx.device)
     else:
         pretrained = {"vision_weights": vla.vision_weights, "llm_weights": vla.llm_weights,
                       "pretrained_vlm": cfg.pretrained_vlm}
@@ -194,10 +197,14 @@ def train(cfg: TrainConfig) -> Path:
     vla_model = model.get_base_model() if hasattr(model, "get_base_model") else model
     dataset = build_dataset(cfg, vla, vla_model.action_tokenizer, processor, vla_model.config.image_sizes[0], ctx)
     check_proprio_dim(dataset.dataset_statistics, vla.proprio_dim)
+    # what the checkpoint needs to act (crop, chunk, execute steps, ...): checked on every rank, before any step
+    policy_settings = training_policy_settings(vla, vla_model.config.image_sizes[0], list(dataset.dataset_statistics))
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
+        history = resharding.read_history(run_dir) if cfg.resume else []
         save_run_config(run_dir, cfg)
         save_dataset_statistics(dataset.dataset_statistics, run_dir)
+        policy_settings.save(run_dir)
     distributed.barrier()
     n_total, n_trainable = count_parameters(model)
     model.train()
@@ -214,8 +221,10 @@ def train(cfg: TrainConfig) -> Path:
         ckpts.remove_partial()
         trainer_state, rank_state = CheckpointManager.load(ckpts.latest(), model, optimizer, ctx.device, extra_state)
         scheduler.load_state_dict(trainer_state["scheduler"])
-        dataset.load_state_dict(rank_state["data"])
+        resharding.restore_data_stream(dataset, trainer_state, rank_state, cfg.seed, ctx.rank)
         step = trainer_state["step"]
+        if ctx.is_main:
+            resharding.record_resume(run_dir, history, step, saved_world_size, ctx.world_size, accumulation)
     logger = MetricsLogger(run_dir, dataclasses.asdict(cfg), cfg.wandb, cfg.wandb_project, cfg.wandb_entity, run_id,
                            ctx.is_main, cfg.resume)
     logger.truncate_after(step)
@@ -225,7 +234,7 @@ def train(cfg: TrainConfig) -> Path:
 
     # LoRA on a released checkpoint saves only what it trains; the frozen base is re-read from that checkpoint.
     adapters_only = vla.stage == "lora" and cfg.pretrained_checkpoint is not None
-    batches = micro_batch_stream(dataset, vla, processor, metrics)
+    batches = micro_batch_stream(dataset, vla, processor, metrics, ctx.device)
     recent_accuracy: deque[float] = deque(maxlen=vla.accuracy_window)
     # a bar on a terminal; in a log file or pipe, a status line every 30 s ($PRISMATIC_PROGRESS_INTERVAL)
     progress = progress_bar(total=max_steps, initial=step, desc=run_id, disable=not ctx.is_main)
@@ -253,14 +262,18 @@ def train(cfg: TrainConfig) -> Path:
         reached = (vla.target_action_accuracy is not None and len(recent_accuracy) == recent_accuracy.maxlen
                    and sum(recent_accuracy) / len(recent_accuracy) >= vla.target_action_accuracy)
         if step % cfg.save_interval == 0 or step == max_steps or reached:
-            ckpts.save(step, model, optimizer,
-                       {"scheduler": scheduler.state_dict(), "stage": vla.stage, "ema_decay": vla.ema_decay},
-                       {"data": dataset.state_dict()}, ctx.device, trainable_only=adapters_only, extra=extra_state)
+            with batches.consumed_position():  # the stream as of the batches trained on, not those read ahead
+                position = resharding.global_data_position(dataset, ctx.device).to_json()  # collective
+                ckpts.save(step, model, optimizer,
+                           {"scheduler": scheduler.state_dict(), "stage": vla.stage, "ema_decay": vla.ema_decay,
+                            resharding.DATA_POSITION: position},
+                           {"data": dataset.state_dict()}, ctx.device, trainable_only=adapters_only, extra=extra_state)
         if reached:
             if ctx.is_main:
                 _log.info("action accuracy %.3f >= %.3f at step %d: stopping", recent_accuracy[-1],
                           vla.target_action_accuracy, step)
             break
+    batches.close()
     progress.close()
     logger.close()
 

@@ -1,11 +1,13 @@
 """The trainer under ``torchrun --nproc_per_node 2`` (gloo) on a mixture of two tiny RLDS datasets with gradient
 accumulation 2: metrics per dataset, sharded checkpoints, exact resume (full and LoRA), a save killed mid-way,
-another world size, and the export of a sharded checkpoint."""
+a resume on another world size (1 -> 2 ranks, and 2 -> 1 among the slow tests), and the export of a sharded
+checkpoint."""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -36,10 +38,30 @@ if os.environ.get("KILL_IN_SAVE_OF_STEP"):
         return out
     dcp.save = _dying_save
 '''
+#: a user dataset module that, after a resume has loaded its checkpoint, gathers the full model, optimizer and
+#: average on rank 0 into $GATHER_AFTER_LOAD (what the resumed ranks hold, to compare with what was saved)
+GATHER = '''
+import os, torch, torch.distributed as dist
+from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict, get_optimizer_state_dict
+from prismatic.training.checkpointing import CheckpointManager
+if os.environ.get("GATHER_AFTER_LOAD"):
+    _load = CheckpointManager.load
+    def _gathering_load(path, model, optimizer, device=None, extra=None):
+        out = _load(path, model, optimizer, device, extra)
+        full = StateDictOptions(full_state_dict=True, cpu_offload=True)
+        state = {"model": get_model_state_dict(model, options=full),
+                 "optim": get_optimizer_state_dict(model, optimizer, options=full),
+                 **{k: {n: t.full_tensor() for n, t in v.items()} for k, v in (extra or {}).items()}}
+        if dist.get_rank() == 0:
+            torch.save(state, os.environ["GATHER_AFTER_LOAD"])
+        return out
+    CheckpointManager.load = staticmethod(_gathering_load)
+'''
 
 
-def torchrun(data: Path, runs: Path, run_id: str, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port", str(free_port()),
+def torchrun(data: Path, runs: Path, run_id: str, *args: str, env: dict | None = None, nproc: int = 2
+             ) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={nproc}", "--master_port", str(free_port()),
            str(ROOT / "vla_scripts/train.py"), "--vla.type", "tiny+mx-tiny-mix", "--data_root_dir", str(data),
            "--run_root_dir", str(runs), "--run_id", run_id, "--wandb", "false", "--data_threads", "1",
            "--torch_threads", "1", "--save_interval", "2", "--keep_last_checkpoints", "2", *args]
@@ -74,6 +96,7 @@ def mix(tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("mix")
     write_tiny_datasets(root / "data", episodes=6, steps=8, size=64, seed=0)
     (root / "killer.py").write_text(KILLER)
+    (root / "gather.py").write_text(GATHER)
     return root / "data", root
 
 
@@ -147,7 +170,7 @@ def test_a_save_killed_midway_leaves_the_previous_checkpoint_and_resume_is_exact
     np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
 
 
-def test_resume_on_another_world_size_stops_before_any_step(straight, mix) -> None:
+def test_a_resume_that_cannot_keep_the_global_batch_says_what_to_pass(straight, mix) -> None:
     import dataclasses
 
     from prismatic.conf.vla import VLAConfig
@@ -158,11 +181,116 @@ def test_resume_on_another_world_size_stops_before_any_step(straight, mix) -> No
     cfg = TrainConfig(vla=VLAConfig.named("tiny+mx-tiny-mix"), data_root_dir=data, run_root_dir=root / "runs",
                       run_id="straight", resume=True, wandb=False, data_threads=1, save_interval=2,
                       dataset_modules=saved["dataset_modules"])
-    cfg = dataclasses.replace(cfg, vla=dataclasses.replace(cfg.vla, max_steps=STEPS + 2))
+    # one rank (this process) with 5 a device: 16 is no multiple of 5
+    cfg = dataclasses.replace(cfg, vla=dataclasses.replace(cfg.vla, max_steps=STEPS + 2, per_device_batch_size=5))
     before = (straight / "metrics.jsonl").read_text()
-    with pytest.raises(ValueError, match="written by 2 ranks and this run has 1"):
+    with pytest.raises(ValueError, match="pass --vla.per_device_batch_size 4 \\(accumulation 4 follows\\)"):
         train(cfg)
     assert (straight / "metrics.jsonl").read_text() == before
+
+
+@pytest.fixture(scope="module")
+def one_rank(mix) -> Path:
+    """The same experiment uninterrupted on one rank (accumulation 4), every checkpoint kept."""
+    data, root = mix
+    ok(torchrun(data, root / "runs", "one-rank", "--vla.max_steps", str(STEPS), "--keep_last_checkpoints", "12",
+                "--dataset_modules", f"[{root / 'gather.py'}]", nproc=1))
+    return root / "runs" / "one-rank"
+
+
+def resume_on(source: Path, run_id: str, nproc: int, mix: tuple[Path, Path], *args: str) -> tuple[Path, dict, str]:
+    """Copy ``source`` as it stood at step HALF and resume it on ``nproc`` ranks to STEPS; returns the run, the
+    state the resumed ranks held right after loading (gathered), and the run's log."""
+    data, root = mix
+    run = root / "runs" / run_id
+    shutil.copytree(source, run, ignore=shutil.ignore_patterns("hf", "step-*.pt"))
+    for ckpt in (run / "checkpoints").iterdir():
+        if int(ckpt.name.split("-")[1]) > HALF:
+            shutil.rmtree(ckpt)
+    gathered = root / f"{run_id}-gathered.pt"
+    proc = torchrun(data, root / "runs", run_id, "--vla.max_steps", str(STEPS), "--resume", "true",
+                    "--keep_last_checkpoints", "12", "--dataset_modules", f"[{root / 'gather.py'}]",
+                    *args, env={"GATHER_AFTER_LOAD": str(gathered)}, nproc=nproc)
+    ok(proc)
+    flat: dict[str, torch.Tensor] = {}
+
+    def walk(prefix: str, value) -> None:
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), v)
+        elif isinstance(value, torch.Tensor):
+            flat[prefix] = value
+
+    walk("", torch.load(gathered, weights_only=True))
+    return run, flat, proc.stderr + proc.stdout
+
+
+def check_resumed(run: Path, gathered: dict, log: str, source: Path, reference: Path, other: Path,
+                  before: int, after: int) -> dict:
+    """What a resume on another world size guarantees; returns the measured numbers."""
+    # 1. the resumed ranks hold exactly what was saved at step HALF: weights and both AdamW moments and steps
+    saved = load_dcp(source / "checkpoints" / f"step-{HALF:07d}")
+    assert set(gathered) == set(saved)
+    assert all(torch.equal(gathered[k], saved[k]) for k in saved), [k for k in saved if not torch.equal(gathered[k], saved[k])]
+    # 2. the schedule and the global batch are kept; the accumulation adapted
+    rows, ref = metrics(run), metrics(reference)
+    assert [r["step"] for r in rows] == list(range(1, STEPS + 1))
+    assert [r["samples"] for r in rows] == [16] * STEPS
+    assert [r["lr"] for r in rows] == [r["lr"] for r in ref]
+    assert [r["loss"] for r in rows[:HALF]] == [r["loss"] for r in metrics(source)[:HALF]]
+    # 3. the losses go on within the noise of an uninterrupted run: two uninterrupted runs that differ only in data
+    # order (1 and 2 ranks, same start) set the scale; a re-dealt stream is one more data order
+    tail = slice(HALF, STEPS)
+    diff = np.abs(np.array([r["loss"] for r in rows[tail]]) - [r["loss"] for r in ref[tail]])
+    noise = np.abs(np.array([r["loss"] for r in metrics(other)[tail]]) - [r["loss"] for r in ref[tail]])
+    assert diff.mean() <= 2 * noise.mean(), (diff, noise)
+    # 4. every dataset within one global batch of its share of the mixture (weights 1:1 x transitions)
+    stats = json.loads((run / "dataset_statistics.json").read_text())
+    total = sum(s["num_transitions"] for s in stats.values())
+    counts = {n: sum(r.get(f"{n}/samples", 0) for r in rows) for n in stats}
+    for n, s in stats.items():
+        assert abs(counts[n] - STEPS * 16 * s["num_transitions"] / total) <= 16, counts
+    # 5. the run records the resume
+    history = json.loads((run / "run_config.json").read_text())["history"]
+    assert [(h["step"], h["world_size_before"], h["world_size_after"]) for h in history] == [(HALF, before, after)]
+    assert f"resumed at step {HALF} on {after} ranks (checkpoint written by {before})" in log
+    return {"loss_diff": diff.tolist(), "noise": noise.tolist(), "counts": counts}
+
+
+def test_one_rank_resumed_on_two_reshards_exactly_and_keeps_batch_schedule_and_mixture(one_rank, straight, mix
+                                                                                          ) -> None:
+    run, gathered, log = resume_on(one_rank, "one-to-two", 2, mix)
+    measured = check_resumed(run, gathered, log, one_rank, one_rank, straight, before=1, after=2)
+    print(json.dumps(measured))
+    # the re-dealt stream resumes exactly at its own world size: 8 -> 12 again from its step-8 checkpoint
+    again = resume_from(run, "one-to-two-again", 8, mix)
+    np.testing.assert_array_equal([r["loss"] for r in metrics(again)], [r["loss"] for r in metrics(run)])
+
+
+def resume_from(source: Path, run_id: str, step: int, mix: tuple[Path, Path]) -> Path:
+    """``source`` as it stood at ``step``, resumed to STEPS on two ranks."""
+    data, root = mix
+    run = root / "runs" / run_id
+    shutil.copytree(source, run, ignore=shutil.ignore_patterns("hf", "step-*.pt"))
+    for ckpt in (run / "checkpoints").iterdir():
+        if int(ckpt.name.split("-")[1]) > step:
+            shutil.rmtree(ckpt)
+    ok(torchrun(data, root / "runs", run_id, "--vla.max_steps", str(STEPS), "--resume", "true",
+                "--dataset_modules", f"[{root / 'gather.py'}]"))
+    return run
+
+
+@pytest.mark.slow
+def test_two_ranks_resumed_on_one_with_accumulation_doubled_and_the_average(one_rank, straight, mix) -> None:
+    data, root = mix
+    ok(torchrun(data, root / "runs", "two-to-one", "--vla.max_steps", str(HALF), "--keep_last_checkpoints", "12",
+                "--vla.ema_decay", "0.9", "--dataset_modules", f"[{root / 'gather.py'}]"))
+    source = root / "runs" / "two-to-one"
+    run, gathered, log = resume_on(source, "two-to-one-resumed", 1, mix, "--vla.ema_decay", "0.9")
+    assert any(k.startswith("ema.") for k in gathered)  # the average resharded too (compared with the rest)
+    assert "1 ranks x 4 x 4 accumulation" in log
+    measured = check_resumed(run, gathered, log, source, straight, one_rank, before=2, after=1)
+    print(json.dumps(measured))
 
 
 def test_export_of_the_sharded_checkpoint_is_bf16_and_acts_like_it(straight, tmp_path, rng) -> None:

@@ -22,14 +22,15 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
                                 episodes_per_task: int, seed: int, *, execute_steps: Optional[int] = None,
                                 ensemble: bool = False,
                                 max_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
-                                center_crop: bool = False, json_path: Optional[str | Path] = None,
-                                log: Callable[[str], Any] = print) -> list[dict[str, Any]]:
+                                center_crop: Optional[bool] = None, json_path: Optional[str | Path] = None,
+                                device: str = "auto", log: Callable[[str], Any] = print) -> list[dict[str, Any]]:
     """One row per variant: ``variant``, ``mean_success_rate``, ``mean_success_stderr``, ``tasks`` (rate per task),
     ``returns`` (each episode's return, per task: where success ties, these still show whether two variants drove
     the arm alike), ``eval_seconds`` (the closed-loop episodes) and ``warmup_seconds`` (a compiled variant compiles
     here). With ``json_path`` the rows so far are written there after every variant, so a run stopped during a
-    long compiled variant keeps the finished ones. ``center_crop`` for a checkpoint trained with image augmentation
-    (the quick start's ``--image-aug``); ``ensemble`` averages overlapping chunks (``ChunkBuffer``)."""
+    long compiled variant keeps the finished ones. ``center_crop`` / ``execute_steps`` override the checkpoint's
+    policy settings (None: its own); ``ensemble`` averages overlapping chunks (``ChunkBuffer``). ``device`` "auto"
+    runs on the GPU when there is one, except the CPU-only ``w8a8`` variants."""
     from prismatic.eval.metaworld.evaluate import evaluate
     from prismatic.eval.policies import InProcessPolicy
     from prismatic.models.checkpoint import load_checkpoint
@@ -38,7 +39,7 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
     parsed = [Variant.parse(v) for v in variants]  # every name is checked before the first long evaluation
     rows = []
     for variant in parsed:
-        model, processor = load_checkpoint(checkpoint)
+        model, processor = load_checkpoint(checkpoint, device=variant_device(variant, device))
         set_precision(model, vision=variant.vision, llm=variant.llm)
         policy = InProcessPolicy(model, processor, unnorm_key=unnorm_key, center_crop=center_crop,
                                  compile=variant.compiled)
@@ -56,6 +57,17 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
         if json_path is not None:
             Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
     return rows
+
+
+def variant_device(variant: Variant, device: str = "auto") -> str:
+    """Where ``variant`` runs: ``device``, or for "auto" CUDA when available (w8a8's int8 kernels are the CPU's)."""
+    if device != "auto":
+        return device
+    import torch
+
+    from prismatic.models.precision import W8A8
+
+    return "cuda" if torch.cuda.is_available() and W8A8 not in (variant.vision, variant.llm) else "cpu"
 
 
 def format_variants_table(rows: Sequence[dict[str, Any]]) -> str:
