@@ -10,15 +10,24 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from prismatic.vla.image_ops import center_crop, center_crop_box, rotate_180
+from prismatic.vla.image_ops import center_crop, rotate_180
 
 
-def test_center_crop_box_keeps_the_area_and_is_centred() -> None:
-    left, top, right, bottom = center_crop_box(224, 224, 0.9)
-    side = right - left
-    assert side == bottom - top
-    assert abs(side * side / 224**2 - 0.9) < 0.01
-    assert left == 224 - right and top == 224 - bottom
+def test_center_crop_is_tensorflows_crop_and_resize_of_the_centred_box() -> None:
+    """The pixels of ``tf.image.crop_and_resize`` on the box of area 0.9 (the release's eval-time crop, and the
+    deterministic counterpart of the pipeline's random resized crop), on square and non-square frames."""
+    import tensorflow as tf
+
+    rng = np.random.default_rng(1)
+    for shape, area in (((224, 224, 3), 0.9), ((100, 160, 3), 0.8), ((37, 53, 3), 0.5)):
+        image = rng.integers(0, 256, shape, dtype=np.uint8)
+        floats = tf.image.convert_image_dtype(tf.convert_to_tensor(image), tf.float32)[None]
+        side = tf.reshape(tf.clip_by_value(tf.sqrt(area), 0, 1), (1,))  # the box in float32, as TF computes it
+        low = (1 - side) / 2
+        box = tf.stack([low, low, low + side, low + side], axis=1)
+        want = tf.image.crop_and_resize(floats, box, tf.range(1), shape[:2])[0]
+        want = tf.image.convert_image_dtype(tf.clip_by_value(want, 0, 1), tf.uint8, saturate=True).numpy()
+        np.testing.assert_array_equal(center_crop(image, area), want)
 
 
 def test_center_crop_array_and_pil_agree_and_keep_size() -> None:

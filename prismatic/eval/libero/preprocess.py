@@ -6,8 +6,8 @@ JPEG and decoded again (the RLDS datasets hold JPEG frames, so the model was tra
 the model's input size with Lanczos-3 and antialiasing (the training pipeline's resize), and, for a model trained
 with random-crop augmentation, centre-cropped to 90 % of the area and resized back. The JPEG round trip and the
 resize go through TensorFlow (a core dependency, imported on first use) because that is what produced the training
-frames; the crop is reproduced in NumPy from ``tf.image.crop_and_resize``'s definition (bilinear sampling on box
-coordinates, then ``convert_image_dtype``'s ``x * 255.5`` truncated to uint8), since the release crops with TF.
+frames; the crop is :func:`prismatic.vla.image_ops.center_crop`, ``tf.image.crop_and_resize`` reproduced in NumPy
+(the release crops with TF), the same crop the policy server applies for a checkpoint whose settings ask for it.
 
 Actions: the model outputs the gripper as an absolute command in [0, 1] with 1 = open (SPEC §3); the LIBERO robot
 takes -1 = open, +1 = close. So the gripper is mapped to [-1, +1], binarized by its sign, and inverted.
@@ -20,6 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from prismatic.vla import image_ops
 from prismatic.vla.image_ops import DEFAULT_CROP_AREA, rotate_180
 
 #: the two cameras the release (primary) and OpenVLA-OFT (primary + wrist) feed their models
@@ -45,45 +46,12 @@ def jpeg_resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return resize_image(decoded, size).numpy()
 
 
-def release_center_crop(image: np.ndarray, crop_area: float = DEFAULT_CROP_AREA) -> np.ndarray:
-    """The release's eval-time crop of a uint8 ``[H, W, C]`` frame: the centred box keeping ``crop_area`` of the area
-    (each side scaled by ``sqrt(crop_area)``, in normalized coordinates), sampled bilinearly back to ``H x W`` as
-    ``tf.image.crop_and_resize`` does, on ``[0, 1]`` floats, converted back with TF's ``x * 255.5`` truncation.
-
-    Differs from :func:`prismatic.vla.image_ops.center_crop` (a PIL crop on a whole-pixel box) by up to a
-    few grey levels; this one gives the release's pixels."""
-    if not 0.0 < crop_area <= 1.0:
-        raise ValueError(f"crop_area must lie in (0, 1], got {crop_area}")
-    height, width = image.shape[:2]
-    f32 = np.float32
-    side = np.clip(np.sqrt(f32(crop_area)), f32(0), f32(1))
-    offset = (f32(1) - side) / f32(2)
-    low, high = offset, offset + side
-    pixels = image.astype(f32) * f32(1.0 / 255.0)
-
-    def coords(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        scale = (high - low) * f32(n - 1) / f32(n - 1) if n > 1 else f32(0)
-        pos = low * f32(n - 1) + np.arange(n, dtype=f32) * scale
-        lo = np.floor(pos).astype(np.int64)
-        hi = np.minimum(np.ceil(pos).astype(np.int64), n - 1)
-        return lo, hi, (pos - lo.astype(f32)).astype(f32)
-
-    y0, y1, wy = coords(height)
-    x0, x1, wx = coords(width)
-    wx = wx[None, :, None]
-    top = pixels[y0][:, x0] + (pixels[y0][:, x1] - pixels[y0][:, x0]) * wx
-    bottom = pixels[y1][:, x0] + (pixels[y1][:, x1] - pixels[y1][:, x0]) * wx
-    out = top + (bottom - top) * wy[:, None, None]
-    out = np.clip(out, f32(0), f32(1)) * f32(255.5)
-    return np.clip(out, 0, 255).astype(np.uint8)
-
-
 def prepare_frame(raw: np.ndarray, size: tuple[int, int], center_crop: bool,
                   crop_area: float = DEFAULT_CROP_AREA) -> np.ndarray:
     """One camera frame as the release hands it to the model: rotate 180°, JPEG round trip + resize to ``size``,
     then (models trained with random crops) the release's centre crop."""
     frame = jpeg_resize(rotate_180(np.asarray(raw, dtype=np.uint8)), size)
-    return release_center_crop(frame, crop_area) if center_crop else frame
+    return image_ops.center_crop(frame, crop_area) if center_crop else frame
 
 
 def quat_to_axis_angle(quat: np.ndarray) -> np.ndarray:

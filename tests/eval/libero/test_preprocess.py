@@ -11,8 +11,8 @@ import tensorflow as tf
 from robosuite.utils.transform_utils import quat2axisangle
 
 from prismatic.eval.libero.preprocess import (GRIPPER_OPEN_1, GRIPPER_RAW, PRIMARY_CAMERA, WRIST_CAMERA, jpeg_resize,
-                                              postprocess_action, prepare_frame, quat_to_axis_angle,
-                                              release_center_crop, robot_state)
+                                              postprocess_action, prepare_frame, quat_to_axis_angle, robot_state)
+from prismatic.vla.image_ops import center_crop
 
 
 def reference_resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -53,8 +53,8 @@ def test_fixed_random_frames_resize_and_crop_exactly(seed: int) -> None:
         np.testing.assert_array_equal(prepare_frame(image, (224, 224), crop), reference_frame(image, crop))
     np.testing.assert_array_equal(jpeg_resize(image, (224, 224)), reference_resize(image, (224, 224)))
     small = image[:224, :224].copy()
-    np.testing.assert_array_equal(release_center_crop(small), reference_crop(small))
-    np.testing.assert_array_equal(release_center_crop(image[:100, :160].copy(), 0.8),
+    np.testing.assert_array_equal(center_crop(small), reference_crop(small))
+    np.testing.assert_array_equal(center_crop(image[:100, :160].copy(), 0.8),
                                   reference_crop(image[:100, :160].copy(), 0.8))
 
 
