@@ -82,4 +82,5 @@ def test_training_and_inference_give_the_model_the_same_inputs(data_dir, cameras
         prompt = train["input_ids"][: len(train["input_ids"]) - model.get_action_dim() - 1]  # prompt + "▁"
         torch.testing.assert_close(first["pixel_values"][0], train["pixel_values"], rtol=0, atol=0)
         assert first["input_ids"][0].tolist() == prompt.tolist()
+        # tf.data normalizes in float32, inference in float64 then rounds: 5e-9 apart at most here
         torch.testing.assert_close(first["proprio"][0], train["proprio"], rtol=0, atol=1e-6)
