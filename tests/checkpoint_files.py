@@ -15,6 +15,11 @@ def load_dcp(step: Path) -> dict[str, torch.Tensor]:
     out = step.parent.parent / f"{step.name}.pt"
     if not out.exists():
         dcp_to_torch_save(step / "dcp", out)
+    return flatten(torch.load(out, weights_only=True))
+
+
+def flatten(tree: dict) -> dict[str, torch.Tensor]:
+    """The tensors of a nested dict by dotted name."""
     flat: dict[str, torch.Tensor] = {}
 
     def walk(prefix: str, value) -> None:
@@ -24,5 +29,5 @@ def load_dcp(step: Path) -> dict[str, torch.Tensor]:
         elif isinstance(value, torch.Tensor):
             flat[prefix] = value
 
-    walk("", torch.load(out, weights_only=True))
+    walk("", tree)
     return flat

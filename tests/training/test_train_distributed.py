@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from checkpoint_files import load_dcp
+from checkpoint_files import flatten, load_dcp
 from repo_scripts import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -202,27 +202,13 @@ def resume_on(source: Path, run_id: str, nproc: int, mix: tuple[Path, Path], *ar
     """Copy ``source`` as it stood at step HALF and resume it on ``nproc`` ranks to STEPS; returns the run, the
     state the resumed ranks held right after loading (gathered), and the run's log."""
     data, root = mix
-    run = root / "runs" / run_id
-    shutil.copytree(source, run, ignore=shutil.ignore_patterns("hf", "step-*.pt"))
-    for ckpt in (run / "checkpoints").iterdir():
-        if int(ckpt.name.split("-")[1]) > HALF:
-            shutil.rmtree(ckpt)
+    run = copy_run_until(source, root / "runs" / run_id, HALF)
     gathered = root / f"{run_id}-gathered.pt"
     proc = torchrun(data, root / "runs", run_id, "--vla.max_steps", str(STEPS), "--resume", "true",
                     "--keep_last_checkpoints", "12", "--dataset_modules", f"[{root / 'gather.py'}]",
                     *args, env={"GATHER_AFTER_LOAD": str(gathered)}, nproc=nproc)
     ok(proc)
-    flat: dict[str, torch.Tensor] = {}
-
-    def walk(prefix: str, value) -> None:
-        if isinstance(value, dict):
-            for k, v in value.items():
-                walk(f"{prefix}.{k}" if prefix else str(k), v)
-        elif isinstance(value, torch.Tensor):
-            flat[prefix] = value
-
-    walk("", torch.load(gathered, weights_only=True))
-    return run, flat, proc.stderr + proc.stdout
+    return run, flatten(torch.load(gathered, weights_only=True)), proc.stderr + proc.stdout
 
 
 def check_resumed(run: Path, gathered: dict, log: str, source: Path, reference: Path, other: Path,
@@ -267,14 +253,19 @@ def test_one_rank_resumed_on_two_reshards_exactly_and_keeps_batch_schedule_and_m
     np.testing.assert_array_equal([r["loss"] for r in metrics(again)], [r["loss"] for r in metrics(run)])
 
 
-def resume_from(source: Path, run_id: str, step: int, mix: tuple[Path, Path]) -> Path:
-    """``source`` as it stood at ``step``, resumed to STEPS on two ranks."""
-    data, root = mix
-    run = root / "runs" / run_id
+def copy_run_until(source: Path, run: Path, step: int) -> Path:
+    """A copy of the run directory ``source`` as it stood at ``step`` (later checkpoints and the export dropped)."""
     shutil.copytree(source, run, ignore=shutil.ignore_patterns("hf", "step-*.pt"))
     for ckpt in (run / "checkpoints").iterdir():
         if int(ckpt.name.split("-")[1]) > step:
             shutil.rmtree(ckpt)
+    return run
+
+
+def resume_from(source: Path, run_id: str, step: int, mix: tuple[Path, Path]) -> Path:
+    """``source`` as it stood at ``step``, resumed to STEPS on two ranks."""
+    data, root = mix
+    run = copy_run_until(source, root / "runs" / run_id, step)
     ok(torchrun(data, root / "runs", run_id, "--vla.max_steps", str(STEPS), "--resume", "true",
                 "--dataset_modules", f"[{root / 'gather.py'}]"))
     return run

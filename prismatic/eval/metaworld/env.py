@@ -56,8 +56,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import subprocess
-import sys
 from typing import Any, Literal
 
 try:
@@ -66,6 +64,8 @@ except ImportError as exc:  # the core install is the training library
     raise ImportError(f"the Meta-World evaluation needs the simulator ({exc.name} is missing): "
                       f"pip install -e '.[sim]'") from exc
 import numpy as np
+
+from prismatic.eval.headless_gl import select_gl_backend
 
 Split = Literal["train", "eval"]
 
@@ -116,31 +116,12 @@ _RENDER_HELP = (
     "packages: `apt-get install -y libegl1` (EGL; it pulls in Mesa's libegl-mesa0) or "
     "`apt-get install -y libosmesa6` (OSMesa, software only), then retry (or set MUJOCO_GL=egl / osmesa)."
 )
-_GL_PROBE = "from mujoco.{0} import GLContext; c = GLContext(8, 8); c.make_current(); c.free()"
 
 
 def ensure_headless_gl() -> str:
-    """Select the OpenGL backend for MuJoCo (``MUJOCO_GL``) and return it; raise with install advice if none works.
-
-    A backend the user set is kept. Otherwise EGL, then OSMesa, is tried in a subprocess (PyOpenGL fixes its
-    platform at first import, so a failed attempt in this process could not be undone); the choice is written to
-    ``os.environ``, so later calls and child processes skip the probe. Must run before PyOpenGL is imported.
-    """
-    chosen = os.environ.get("MUJOCO_GL")
-    if chosen:
-        return chosen
-    errors = []
-    for backend in ("egl", "osmesa"):
-        env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
-        probe = subprocess.run(
-            [sys.executable, "-c", _GL_PROBE.format(backend)], env=env, capture_output=True, text=True, timeout=120
-        )
-        if probe.returncode == 0:
-            os.environ["MUJOCO_GL"] = os.environ["PYOPENGL_PLATFORM"] = backend
-            return backend
-        last_line = probe.stderr.strip().splitlines()[-1] if probe.stderr.strip() else f"exit code {probe.returncode}"
-        errors.append(f"{backend}: {last_line}")
-    raise RuntimeError(f"{_RENDER_HELP} Errors: {'; '.join(errors)}")
+    """Select the OpenGL backend for MuJoCo (``MUJOCO_GL``) and return it; raise with install advice if none works
+    (:mod:`prismatic.eval.headless_gl`: a backend the user set is kept, else EGL, then OSMesa)."""
+    return select_gl_backend(_RENDER_HELP)
 
 
 def import_metaworld() -> Any:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from repo_scripts import load_script
 
+from prismatic.eval import headless_gl
 from prismatic.eval.libero import suites
 from prismatic.eval.libero.evaluate import evaluate_suite, parse_tasks
 from prismatic.eval.libero.policy import resolve_protocol, resolve_unnorm_key
@@ -55,7 +56,7 @@ def test_missing_package_names_the_install(monkeypatch) -> None:
 
 def test_no_renderer_names_the_debian_packages(monkeypatch) -> None:
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    monkeypatch.setattr(suites, "_GL_PROBE", "raise SystemExit('no {0} here')")
+    monkeypatch.setattr(headless_gl, "GL_PROBE", "raise SystemExit('no {0} here')")
     with pytest.raises(LiberoUnavailableError, match="libegl1.*MUJOCO_GL=egl.*libosmesa6.*osmesa.*no egl here"):
         suites.select_gl_backend()
 

@@ -7,6 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
+from prismatic.eval import headless_gl
 from prismatic.eval.metaworld import env as mw_env
 from prismatic.eval.metaworld.env import MetaWorldEnv, from_env_action, to_env_action
 from prismatic.eval.metaworld.experts import ExpertPolicy
@@ -100,6 +101,6 @@ def test_gripper_conventions_round_trip() -> None:
 def test_no_gl_backend_names_the_packages(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     failed = subprocess.CompletedProcess([], 1, stdout="", stderr="ImportError: libEGL.so.1: cannot open")
-    monkeypatch.setattr(mw_env.subprocess, "run", lambda *a, **k: failed)
+    monkeypatch.setattr(headless_gl.subprocess, "run", lambda *a, **k: failed)
     with pytest.raises(RuntimeError, match="libegl1.*libosmesa6"):
         mw_env.ensure_headless_gl()
