@@ -15,7 +15,7 @@ from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
-from prismatic.serving.client import PolicyClient
+from prismatic.serving.client import PolicyClient, PolicyServerError
 from prismatic.serving.policy import Policy
 from prismatic.vla.policy_settings import PolicySettings
 
@@ -81,35 +81,38 @@ class InProcessPolicy(_AsksForInputs):
 class RemotePolicy(_AsksForInputs):
     """One ``POST /act`` per observation (concurrently, as several robots would), through :class:`PolicyClient`.
 
-    The model's inputs come from the server's ``/metadata`` (asked once, on first use); a server that does not
-    list them (the released one) is taken to want the image and the instruction only.
+    The model's inputs and policy settings come from the server's ``/metadata`` (asked once, on first use); a server
+    that does not list them, or has no ``/metadata`` at all (the released one), is taken to want the image and the
+    instruction only, with no settings.
     """
 
     def __init__(self, url: str, unnorm_key: str | None = None, api_key: str | None = None, max_concurrency: int = 8):
         self.client = PolicyClient(url, api_key=api_key)
         self.unnorm_key = unnorm_key
         self._pool = ThreadPoolExecutor(max_workers=max_concurrency)
-        self._inputs: Optional[Mapping[str, str]] = None
-        self._settings: Optional[PolicySettings] = None
+        self._metadata: Optional[Mapping[str, Any]] = None
+
+    @property
+    def metadata(self) -> Mapping[str, Any]:
+        """The server's ``/metadata`` (empty from a server without the route), fetched once."""
+        if self._metadata is None:
+            try:
+                self._metadata = self.client.metadata()
+            except PolicyServerError as exc:
+                if exc.status != 404:
+                    raise
+                self._metadata = {}
+        return self._metadata
 
     @property
     def inputs(self) -> Mapping[str, str]:
-        if self._inputs is None:
-            self._read_metadata()
-        return self._inputs
+        return self.metadata.get("inputs") or {"image": "", "instruction": ""}
 
     @property
     def settings(self) -> Optional[PolicySettings]:
         """The served checkpoint's policy settings (``/metadata``), or None from a server that does not send them."""
-        if self._inputs is None:
-            self._read_metadata()
-        return self._settings
-
-    def _read_metadata(self) -> None:
-        meta = self.client.metadata()
-        self._inputs = meta.get("inputs") or {"image": "", "instruction": ""}
-        saved = meta.get("policy_settings")
-        self._settings = PolicySettings.from_dict(saved, source="/metadata policy_settings") if saved else None
+        saved = self.metadata.get("policy_settings")
+        return PolicySettings.from_dict(saved, source="/metadata policy_settings") if saved else None
 
     def act_batch(self, images: list[np.ndarray], instructions: list[str],
                   wrist_images: Optional[Sequence[np.ndarray]] = None,

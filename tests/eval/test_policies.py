@@ -104,3 +104,27 @@ def test_remote_policy_reads_the_inputs_off_metadata_and_sends_them(rng) -> None
     released.act_batch(images, ["a", "b"])
     assert released.client.acts == [(None, None), (None, None)]
     released.close()
+
+
+def test_remote_policy_of_a_server_without_metadata_wants_image_and_text_and_has_no_settings() -> None:
+    """The released server has no ``/metadata`` (404): the inputs default to image + instruction, no settings, and
+    the route is asked once; any other refusal is the caller's to see."""
+    from prismatic.serving.client import PolicyServerError
+
+    calls = []
+
+    def missing():
+        calls.append(1)
+        raise PolicyServerError(404, "not found", "http://127.0.0.1:1/metadata")
+
+    released = RemotePolicy("http://127.0.0.1:1")
+    released.client.metadata = missing
+    assert not released.needs_wrist and released.settings is None and released.execute_steps is None
+    assert len(calls) == 1
+    released.close()
+
+    locked = RemotePolicy("http://127.0.0.1:1")
+    locked.client.metadata = lambda: (_ for _ in ()).throw(PolicyServerError(401, "bad key", "http://x/metadata"))
+    with pytest.raises(PolicyServerError, match="401"):
+        locked.inputs
+    locked.close()

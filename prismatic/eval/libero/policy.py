@@ -52,21 +52,14 @@ class EvalPolicyAdapter:
 
     def __init__(self, policy: Any) -> None:
         self.policy = policy
-        self._metadata: Optional[Mapping[str, Any]] = None
 
     def _inner(self) -> Any:
         return getattr(self.policy, "policy", None)  # InProcessPolicy's serving Policy
 
     def _meta(self) -> Mapping[str, Any]:
-        client = getattr(self.policy, "client", None)
-        if client is None:
-            return {}
-        if self._metadata is None:
-            try:
-                self._metadata = client.metadata()
-            except Exception:  # noqa: BLE001 - the released server has no /metadata
-                self._metadata = {}
-        return self._metadata
+        """RemotePolicy's ``/metadata`` (fetched once, empty from the released server); nothing in-process."""
+        meta = getattr(self.policy, "metadata", None)
+        return meta if isinstance(meta, Mapping) else {}
 
     def _ask(self, name: str) -> Any:
         for source in (self.policy, self._inner()):
@@ -98,8 +91,8 @@ class EvalPolicyAdapter:
 
     @property
     def settings(self) -> Any:
-        """The checkpoint's policy settings: the policy's ``settings``, else ``/metadata``'s ``policy_settings``."""
-        return self._ask("settings") or self._meta().get("policy_settings")
+        """The checkpoint's policy settings (RemotePolicy reads them off ``/metadata``)."""
+        return self._ask("settings")
 
     def act(self, image: np.ndarray, instruction: str, *, unnorm_key: Optional[str] = None,
             wrist_image: Optional[np.ndarray] = None, proprio: Optional[np.ndarray] = None) -> np.ndarray:
