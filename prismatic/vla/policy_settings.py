@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -64,7 +64,7 @@ class PolicySettings:
     action_chunk: int = 1
     execute_steps: int = 1
     gripper: str = "absolute_open_1"
-    version: int = field(default=SETTINGS_VERSION)
+    version: int = SETTINGS_VERSION
 
     def __post_init__(self) -> None:
         names = [c.name for c in self.cameras]
