@@ -2,8 +2,8 @@
 batch size, the latency of the vision towers, the projector, the LLM prefill, one decode step and the whole
 ``predict_action``, actions per second, peak memory and token agreement with fp32 eager on fixed inputs.
 
-A variant is ``PRECISION[/LLM_PRECISION][+compile]``: ``fp32``, ``bf16``, ``bf16/fp32`` (bf16 towers and projector in
-front of an fp32 LLM), ``w8a8`` (int8 linear layers with dynamically quantized inputs, CPU), ``bf16+compile``
+A variant (:class:`~prismatic.models.precision.PrecisionVariant`) is ``PRECISION[/LLM_PRECISION][+compile]``:
+``fp32``, ``bf16``, ``bf16/fp32`` (bf16 towers and projector in front of an fp32 LLM), ``w8a8`` (int8 linear layers with dynamically quantized inputs, CPU), ``bf16+compile``
 (:mod:`prismatic.models.decoding`'s compiled towers and decode step). Every variant is the same random-weight model
 (fp32 eager the model itself, the others copies), and every timing is a median over calls made in turn with the
 other variants' (so a change in the machine's load affects them alike). Compilation happens in the warm-up calls and
@@ -21,30 +21,7 @@ import torch
 
 from prismatic.bench.heads import head_model
 from prismatic.bench.inference import make_inputs, median_seconds, peak_memory, reset_peak_memory
-from prismatic.models.precision import CASTS, set_precision
-
-
-@dataclass(frozen=True)
-class Variant:
-    vision: str
-    llm: str
-    compiled: bool
-
-    @classmethod
-    def parse(cls, name: str) -> "Variant":
-        base, plus, rest = name.partition("+")
-        if plus and rest != "compile":
-            raise ValueError(f"variant {name!r}: only '+compile' may follow the precision")
-        vision, _, llm = base.partition("/")
-        for p in (vision, llm or vision):
-            if p not in CASTS:
-                raise ValueError(f"variant {name!r}: precision {p!r} is not one of {list(CASTS)}")
-        return cls(vision, llm or vision, bool(plus))
-
-    @property
-    def name(self) -> str:
-        base = self.vision if self.vision == self.llm else f"{self.vision}/{self.llm}"
-        return base + ("+compile" if self.compiled else "")
+from prismatic.models.precision import PrecisionVariant, set_precision
 
 
 @dataclass
@@ -124,7 +101,7 @@ def decode_step_seconds(model: Any, ids: torch.Tensor, pixels: torch.Tensor, com
 
 def run_stages(model_id: str, variants: list[str], batch_sizes: list[int], iters: int, warmup: int, prompt_len: int,
                device: torch.device, seed: int = 0, log: Callable[..., Any] = print) -> list[StageResult]:
-    parsed = [Variant.parse(v) for v in variants]
+    parsed = [PrecisionVariant.parse(v) for v in variants]
     base = head_model(model_id, "tokens", 1, device, seed)
     models = {}
     for v in parsed:  # fp32 eager is the base itself: one full-size fp32 copy fewer in memory

@@ -7,18 +7,19 @@ each call, so the matrix products run on the int8 dot-product units (AVX512-VNNI
 fp32, the towers' attention runs in bf16 where the CPU has bf16 units. It needs no calibration data and works after
 loading, like a cast. The parts may differ, e.g. bf16 towers (three quarters of a CPU query's time) in front of an
 fp32 LLM: the model casts activations where the parts meet. On the CPU, bf16 is fast only with AVX512-BF16 or AMX
-units (:func:`cpu_bf16_report` says whether this one has them).
+units (:func:`~prismatic.util.cpu.cpu_bf16_report` says whether this one has them).
 """
 
 from __future__ import annotations
 
-import functools
-from pathlib import Path
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 
 from prismatic.models.w8a8 import is_w8a8, quantize_w8a8  # noqa: F401 (part of this module's interface)
+# the CPU's matrix units, which decide whether bf16 / w8a8 are fast here (the names this module always offered)
+from prismatic.util.cpu import cpu_bf16_report, cpu_flags, cpu_int8_report, cpu_model_name  # noqa: F401
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 QUANTIZED = ("int8", "int4")
@@ -28,10 +29,34 @@ CASTS = (*DTYPES, W8A8)  # what set_precision applies after loading
 PRECISIONS = (*CASTS, *QUANTIZED)
 
 
-def check_precision(name: str, what: str = "precision") -> str:
-    if name not in PRECISIONS:
-        raise ValueError(f"unknown {what} {name!r}; use one of {list(PRECISIONS)}")
-    return name
+@dataclass(frozen=True)
+class PrecisionVariant:
+    """One way of running a model for inference: the vision part's and the LLM part's precision (each one of
+    :data:`CASTS`) and eager or compiled decoding. Its name, ``PRECISION[/LLM_PRECISION][+compile]`` (``bf16``,
+    ``bf16/fp32``, ``w8a8+compile``), is what the stage benchmark and the Meta-World inference-variant evaluation
+    take on their command lines."""
+
+    vision: str
+    llm: str
+    compiled: bool
+
+    @classmethod
+    def parse(cls, name: str) -> PrecisionVariant:
+        """The variant a name spells (one precision for both parts unless ``/`` names the LLM's)."""
+        base, plus, rest = name.partition("+")
+        if plus and rest != "compile":
+            raise ValueError(f"variant {name!r}: only '+compile' may follow the precision")
+        vision, _, llm = base.partition("/")
+        for p in (vision, llm or vision):
+            if p not in CASTS:
+                raise ValueError(f"variant {name!r}: precision {p!r} is not one of {list(CASTS)}")
+        return cls(vision, llm or vision, bool(plus))
+
+    @property
+    def name(self) -> str:
+        """The variant's name, as :meth:`parse` reads it."""
+        base = self.vision if self.vision == self.llm else f"{self.vision}/{self.llm}"
+        return base + ("+compile" if self.compiled else "")
 
 
 def vision_modules(model: nn.Module) -> list[nn.Module]:
@@ -85,45 +110,3 @@ def input_dtype(module: nn.Module) -> torch.dtype:
     """The float dtype ``module`` computes in: its first float parameter's, or fp32 when it has none (a w8a8 MLP,
     whose weights are packed int8 and whose inputs are fp32)."""
     return next((p.dtype for p in module.parameters() if p.is_floating_point()), torch.float32)
-
-
-@functools.cache  # the CPU does not change under a running process; loading a model asks once per part
-def _cpuinfo(key: str) -> str:
-    """The value of ``key`` in the first processor's ``/proc/cpuinfo`` entry ("" where there is none)."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return ""
-    line = next((ln for ln in lines if ln.startswith(key)), "")
-    return line.partition(":")[2].strip()
-
-
-def cpu_flags() -> set[str]:
-    return set(_cpuinfo("flags").split())
-
-
-def cpu_model_name() -> str:
-    """The CPU's model name from ``/proc/cpuinfo`` (``platform.processor()`` elsewhere)."""
-    import platform
-
-    return _cpuinfo("model name") or platform.processor() or platform.machine()
-
-
-def cpu_int8_report() -> tuple[bool, str]:
-    """Whether this CPU has int8 dot-product units (what makes ``w8a8`` fast), and one line that says so."""
-    flags = cpu_flags()
-    units = [name for flag, name in (("amx_int8", "AMX-INT8"), ("avx512_vnni", "AVX512-VNNI"), ("avx_vnni", "AVX-VNNI"))
-             if flag in flags]
-    if units:
-        return True, f"int8 on this CPU: fast ({' and '.join(units)})"
-    return False, "int8 on this CPU: no VNNI or AMX units, so w8a8 will gain little over fp32"
-
-
-def cpu_bf16_report() -> tuple[bool, str]:
-    """Whether this CPU multiplies bf16 matrices in hardware, and one line that says so."""
-    flags = cpu_flags()
-    units = [name for flag, name in (("amx_bf16", "AMX"), ("avx512_bf16", "AVX512-BF16")) if flag in flags]
-    if units:
-        return True, f"bf16 on this CPU: fast ({' and '.join(units)})"
-    return False, ("bf16 on this CPU: slow (no AVX512-BF16 or AMX units, so bf16 matmuls are emulated and usually "
-                   "slower than fp32); use fp32 here, or bf16 on a GPU")

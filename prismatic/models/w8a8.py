@@ -10,7 +10,7 @@ Two things make it more than ``torch.ao.quantization.quantize_dynamic``:
   dynamo cannot trace, so it compiled nothing around them. Here the product is the custom op
   ``prismatic::w8a8_linear``, which dynamo keeps as one opaque node, so the norms, GELUs, residual adds and attention
   between the products compile and fuse (``predict_action(compile=True)``). Eager calls skip the op's dispatch.
-- **Attention runs in bf16** on CPUs with bf16 units (:func:`prismatic.models.precision.cpu_bf16_report`): in the
+- **Attention runs in bf16** on CPUs with bf16 units (:func:`prismatic.util.cpu.cpu_bf16_report`): in the
   towers, the ``qkv`` product hands bf16 to timm's unfused attention (``q @ k^T``, softmax, ``@ v``, on the bf16
   matrix units) instead of fp32 to the fused kernel; in the LLM, the attention function ``w8a8_bf16`` (registered with
   transformers' ``AttentionInterface``: its eager attention on bf16 inputs, the mask as the model built it) replaces
@@ -25,6 +25,8 @@ import weakref
 
 import torch
 import torch.nn as nn
+
+from prismatic.util.cpu import cpu_bf16_report
 
 #: Torch's quantized layers by key, for the custom op (which cannot take their TorchScript weights as an argument).
 _LAYERS: "weakref.WeakValueDictionary[int, nn.Module]" = weakref.WeakValueDictionary()
@@ -133,8 +135,6 @@ def quantize_w8a8(module: nn.Module, attention: str | None = None) -> nn.Module:
     """
     from torch.ao.nn.quantized.dynamic import Linear as DynamicLinear
     from torch.ao.quantization import per_channel_dynamic_qconfig, quantize_dynamic
-
-    from prismatic.models.precision import cpu_bf16_report
 
     if any(p.device.type != "cpu" for p in module.parameters()):
         raise ValueError("w8a8 runs on the CPU only (PyTorch's dynamically quantized Linear has no CUDA kernels); "

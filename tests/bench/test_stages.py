@@ -5,17 +5,18 @@ from __future__ import annotations
 import pytest
 import torch
 
-from prismatic.bench.stages import Variant, print_stages_table, run_stages
+from prismatic.bench.stages import print_stages_table, run_stages
+from prismatic.models.precision import PrecisionVariant
 
 
 def test_variant_names_round_trip_and_bad_ones_fail() -> None:
-    assert Variant.parse("bf16/fp32+compile") == Variant("bf16", "fp32", True)
-    assert Variant.parse("bf16").name == "bf16" and Variant.parse("bf16/fp32").name == "bf16/fp32"
-    assert Variant.parse("w8a8/bf16+compile") == Variant("w8a8", "bf16", True)
+    assert PrecisionVariant.parse("bf16/fp32+compile") == PrecisionVariant("bf16", "fp32", True)
+    assert PrecisionVariant.parse("bf16").name == "bf16" and PrecisionVariant.parse("bf16/fp32").name == "bf16/fp32"
+    assert PrecisionVariant.parse("w8a8/bf16+compile") == PrecisionVariant("w8a8", "bf16", True)
     with pytest.raises(ValueError, match="int3"):
-        Variant.parse("int3")
+        PrecisionVariant.parse("int3")
     with pytest.raises(ValueError, match=r"\+compile"):
-        Variant.parse("fp32+fast")
+        PrecisionVariant.parse("fp32+fast")
 
 
 def test_stages_are_timed_for_each_variant(capsys) -> None:

@@ -4,7 +4,7 @@ compiled decoding, each on the same held-out goals. This is the agreement that m
 (issue 14: success within 5 points of fp32), where token agreement on random weights only checks the plumbing.
 
 Command line: ``scripts/eval_inference_variants.py``. The variant names are those of the stage benchmark
-(:class:`prismatic.bench.stages.Variant`). Every variant loads the checkpoint afresh in fp32 and then casts, so no
+(:class:`prismatic.models.precision.PrecisionVariant`). Every variant loads the checkpoint afresh in fp32 and then casts, so no
 variant inherits another's rounding.
 """
 
@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from prismatic.bench.stages import Variant
+from prismatic.models.precision import PrecisionVariant
 
 
 def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str], tasks: Sequence[str],
@@ -36,7 +36,7 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
     from prismatic.models.checkpoint import load_checkpoint
     from prismatic.models.precision import set_precision
 
-    parsed = [Variant.parse(v) for v in variants]  # every name is checked before the first long evaluation
+    parsed = [PrecisionVariant.parse(v) for v in variants]  # every name is checked before the first long evaluation
     rows = []
     for variant in parsed:
         model, processor = load_checkpoint(checkpoint, device=variant_device(variant, device))
@@ -59,7 +59,7 @@ def evaluate_inference_variants(checkpoint: str | Path, variants: Sequence[str],
     return rows
 
 
-def variant_device(variant: Variant, device: str = "auto") -> str:
+def variant_device(variant: PrecisionVariant, device: str = "auto") -> str:
     """Where ``variant`` runs: ``device``, or for "auto" CUDA when available (w8a8's int8 kernels are the CPU's)."""
     if device != "auto":
         return device

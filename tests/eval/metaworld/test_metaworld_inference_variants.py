@@ -42,12 +42,12 @@ def test_a_bad_variant_fails_before_any_episode(metaworld_checkpoint: Path) -> N
 def test_variants_run_on_the_gpu_when_there_is_one_but_w8a8(monkeypatch) -> None:
     import torch
 
-    from prismatic.bench.stages import Variant
     from prismatic.eval.metaworld.inference_variants import variant_device
+    from prismatic.models.precision import PrecisionVariant
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert [variant_device(Variant.parse(v)) for v in ("fp32", "bf16+compile", "bf16/fp32", "w8a8", "bf16/w8a8")] == [
-        "cuda", "cuda", "cuda", "cpu", "cpu"]
-    assert variant_device(Variant.parse("bf16"), "cpu") == "cpu"
+    names = ("fp32", "bf16+compile", "bf16/fp32", "w8a8", "bf16/w8a8")
+    assert [variant_device(PrecisionVariant.parse(v)) for v in names] == ["cuda", "cuda", "cuda", "cpu", "cpu"]
+    assert variant_device(PrecisionVariant.parse("bf16"), "cpu") == "cpu"
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    assert variant_device(Variant.parse("bf16")) == "cpu"
+    assert variant_device(PrecisionVariant.parse("bf16")) == "cpu"
