@@ -34,7 +34,8 @@
 
 Run it again with the same arguments to resume after an interruption or a failure: finished (variant, seed) pairs
 are skipped. Logs: OUT/runner.log and OUT/logs/; records: OUT/records/; the table: OUT/table_<phase>.md
-(prismatic.eval.metaworld.experiments). Exits with 1 when a variant failed.
+(scripts/metaworld_experiments/). ``--variant`` takes the names of
+scripts/metaworld_experiments/named_variants.py (``metaworld-`` may be left off). Exits with 1 when a variant failed.
 """
 
 from __future__ import annotations
@@ -43,15 +44,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from prismatic.eval.metaworld.experiments import (
-    DEFAULT_TIMEOUT_H,
-    PHASE_SEEDS,
-    run_experiments,
-    validation_grid,
-)
-from prismatic.eval.metaworld.variants import Variant
-
-ROOT = Path(__file__).resolve().parents[1]
+from metaworld_experiments.named_variants import lookup
+from metaworld_experiments.runner import DEFAULT_TIMEOUT_H, PHASE_SEEDS, run_experiments, validation_grid
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--phase", required=True, choices=sorted(PHASE_SEEDS))
     parser.add_argument("--out", type=Path, default=Path("mw_experiments"))
     parser.add_argument("--variant", action="append", default=None,
-                        help="a variant name (metaworld, metaworld-wrist, metaworld-l1-k8-x4-wrist-proprio, ...); "
+                        help="a named variant (metaworld, metaworld-wrist, metaworld-l1-k8-x4-wrist-proprio, ...: "
+                             "scripts/metaworld_experiments/named_variants.py); "
                              "repeatable; the test phase needs exactly one; default (validation): the whole grid")
     parser.add_argument("--seeds", default=None,
                         help="comma-separated; default: 100 for validation, 0,1,2 for test")
@@ -84,9 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     try:
-        variants = [Variant.parse(v) for v in args.variant] if args.variant else validation_grid()
-    except ValueError as e:
-        parser.error(str(e))
+        variants = [lookup(v) for v in args.variant] if args.variant else validation_grid()
+    except KeyError as e:
+        parser.error(e.args[0])
     if args.phase == "test" and (not args.variant or len(variants) != 1):
         parser.error("the test phase runs one chosen variant: pass --variant NAME once")
     seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [100] if args.phase == "validation" else [0, 1, 2]
@@ -96,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     quickstart_args += [arg for item in args.task_episodes for arg in ("--task-episodes", item)]
     quickstart_args += ["--action-noise", str(args.action_noise)] if args.action_noise else []
     try:
-        records = run_experiments(args.out, variants, seeds, args.phase, [sys.executable,
-                                  str(ROOT / "vla_scripts/quickstart.py")], quickstart_args=quickstart_args,
+        records = run_experiments(args.out, variants, seeds, args.phase, quickstart_args=quickstart_args,
                                   timeout_s=args.timeout_hours * 3600, jobs=args.jobs)
     except (ValueError, RuntimeError) as e:
         parser.error(str(e))

@@ -59,12 +59,14 @@ def test_every_script_is_listed() -> None:
 
 
 # Runs every script's ``--help`` as ``__main__`` in one fresh interpreter (one torch / TensorFlow import for all of
-# them, not one each) and prints {script: [exit code, stdout]} as JSON.
+# them, not one each) and prints {script: [exit code, stdout]} as JSON. Each runs with its own folder first on
+# sys.path, as ``python scripts/x.py`` has it (scripts/run_metaworld_experiments.py imports its sibling package).
 _HELP_ALL = """
-import contextlib, io, json, runpy, sys
-out = {}
+import contextlib, io, json, os, runpy, sys
+out, path = {}, list(sys.path)
 for script in sys.argv[1:]:
     sys.argv, buf, code = [script, "--help"], io.StringIO(), None
+    sys.path[:] = [os.path.dirname(os.path.abspath(script)), *path]
     with contextlib.redirect_stdout(buf):
         try:
             runpy.run_path(script, run_name="__main__")

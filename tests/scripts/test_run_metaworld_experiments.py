@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from repo_scripts import load_script
+from script_packages import load_script_package
 
 
 def load_runner():
+    load_script_package("metaworld_experiments")  # the script imports it as its sibling
     return load_script("scripts/run_metaworld_experiments.py")
 
 
@@ -13,7 +15,7 @@ def test_train_steps_and_tasks_reach_every_quick_start(tmp_path, monkeypatch) ->
     runner = load_runner()
     seen = {}
 
-    def fake_run(out, variants, seeds, phase, quickstart, quickstart_args, timeout_s, jobs):
+    def fake_run(out, variants, seeds, phase, quickstart_args, timeout_s, jobs):
         seen.update(variants=[v.name for v in variants], seeds=seeds, phase=phase, args=quickstart_args, jobs=jobs)
         (out / f"table_{phase}.md").write_text("table\n")
         return [{"status": "ok"}]

@@ -103,25 +103,22 @@ def test_quickstart_quick_with_image_augmentation_through_the_server(tmp_path) -
 
 def test_reused_demonstrations_must_match_the_count_asked_for(tmp_path) -> None:
     """A folder collected with 2 demonstrations per task is not silently reused for a run that asks for 3."""
-    from repo_scripts import load_script
-
+    from prismatic.eval.metaworld import demonstrations
     from prismatic.eval.metaworld.dataset import write_dataset
     from prismatic.eval.metaworld.experts import expert_episodes
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     tasks = ["button-press-topdown-v3"]
     write_dataset(expert_episodes(tasks[0], 2, seed=0, size=32), tmp_path / "data", size=32, progress=False)
-    assert quickstart.collect_demonstrations(tmp_path / "data", tasks, 2, seed=0) is None  # reused as it is
+    assert demonstrations.collect_demonstrations(tmp_path / "data", tasks, 2, seed=0) is None  # reused as it is
     with pytest.raises(SystemExit, match="holds 2 demonstrations, not the 3 per task x 1 tasks"):
-        quickstart.collect_demonstrations(tmp_path / "data", tasks, 3, seed=0)
+        demonstrations.collect_demonstrations(tmp_path / "data", tasks, 3, seed=0)
 
 
 def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_counts(tmp_path) -> None:
     """collection.json records the seed and each task's count: other counts, or another seed's goals, are refused;
     --task-episodes and the default's button-press scale reach the collection as a count per task."""
-    from repo_scripts import load_script
+    from prismatic.eval.metaworld import demonstrations, quickstart
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     args = quickstart.parse_args(["--tasks", "reach-v3,drawer-open-v3", "--episodes-per-task", "2",
                                   "--task-episodes", "reach-v3=1"])
     assert args.episode_counts == {"reach-v3": 1, "drawer-open-v3": 2}
@@ -136,13 +133,14 @@ def test_demonstrations_are_recorded_and_reused_only_for_the_same_seed_and_count
         quickstart.parse_args(["--tasks", "reach-v3", "--task-episodes", "drawer-open-v3=3"])
 
     data = tmp_path / "data"
-    assert quickstart.collect_demonstrations(data, ["reach-v3"], {"reach-v3": 1}, seed=3) is not None  # collected
+    collected = demonstrations.collect_demonstrations(data, ["reach-v3"], {"reach-v3": 1}, seed=3)
+    assert collected is not None  # collected
     assert json.loads((data / "collection.json").read_text()) == {"seed": 3, "episodes": {"reach-v3": 1}}
-    assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3) is None  # reused
+    assert demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3) is None  # reused
     with pytest.raises(SystemExit, match="holds the demonstrations of .*'seed': 3.* not the .*'seed': 4"):
-        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=4)
+        demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=4)
     with pytest.raises(SystemExit, match="holds the demonstrations of .* not the .*'action_noise': 0.3"):
-        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
+        demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
 
 
 def test_two_quick_starts_on_one_folder_collect_once(tmp_path) -> None:
@@ -150,20 +148,19 @@ def test_two_quick_starts_on_one_folder_collect_once(tmp_path) -> None:
     the folder's lock and reuses the demonstrations instead of writing the same dataset beside it."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from repo_scripts import load_script
+    from prismatic.eval.metaworld import demonstrations
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     data = tmp_path / "data"
     with ThreadPoolExecutor(2) as pool:
-        minutes = list(pool.map(lambda _: quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3), range(2)))
+        minutes = list(pool.map(lambda _: demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3),
+                                range(2)))
     assert sorted(m is None for m in minutes) == [False, True]  # one collected, one reused
     assert json.loads((data / "collection.json").read_text()) == {"seed": 3, "episodes": {"reach-v3": 1}}
 
 
 def test_the_peak_learning_rate_is_part_of_the_variant() -> None:
-    from repo_scripts import load_script
+    from prismatic.eval.metaworld import quickstart
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     assert quickstart.parse_args([]).variant.learning_rate is None  # the recipe's 1e-3
     variant = quickstart.parse_args(["--learning-rate", "5e-4"]).variant
     assert variant.learning_rate == 5e-4 and variant.name == "metaworld-tokens-parallel-k8-x4-wrist-lr0.0005"
@@ -173,9 +170,8 @@ def test_the_peak_learning_rate_is_part_of_the_variant() -> None:
 
 
 def test_the_trainer_seed_is_part_of_the_variant() -> None:
-    from repo_scripts import load_script
+    from prismatic.eval.metaworld import quickstart
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     assert quickstart.parse_args([]).variant.train_seed is None  # the trainer's own default
     variant = quickstart.parse_args(["--train-seed", "9"]).variant
     assert variant.train_seed == 9 and variant.name == "metaworld-tokens-parallel-k8-x4-wrist-ts9"
@@ -185,9 +181,8 @@ def test_the_trainer_seed_is_part_of_the_variant() -> None:
 
 
 def test_the_batch_is_part_of_the_variant() -> None:
-    from repo_scripts import load_script
+    from prismatic.eval.metaworld import quickstart
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     variant = quickstart.parse_args(["--batch-size", "16"]).variant
     assert variant.batch_size == 16 and variant.name == "metaworld-tokens-parallel-k8-x4-wrist-b16"
     assert "--vla.max_steps" in variant.train_args()
@@ -198,20 +193,19 @@ def test_the_batch_is_part_of_the_variant() -> None:
 def test_action_noise_is_recorded_with_the_demonstrations_and_must_match_to_reuse_them(tmp_path) -> None:
     """--action-noise reaches the collection and its record; plain and noisy demonstrations never stand in for each
     other, and a negative noise is refused before anything runs."""
-    from repo_scripts import load_script
+    from prismatic.eval.metaworld import demonstrations, quickstart
 
-    quickstart = load_script("vla_scripts/quickstart.py")
     assert quickstart.parse_args([]).action_noise == 0.0
     assert quickstart.parse_args(["--action-noise", "0.3"]).action_noise == 0.3
     with pytest.raises(SystemExit):
         quickstart.parse_args(["--action-noise", "-0.3"])
     data = tmp_path / "data"
-    assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3) is not None
+    assert demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3) is not None
     assert json.loads((data / "collection.json").read_text()) == {
         "seed": 3, "episodes": {"reach-v3": 1}, "action_noise": 0.3}
-    assert quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3) is None  # reused
+    assert demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3) is None  # reused
     with pytest.raises(SystemExit, match="holds the demonstrations of .*'action_noise': 0.3.* not the"):
-        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3)
+        demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3)
     (data / "collection.json").unlink()  # data from before the record: not known to be noisy
     with pytest.raises(SystemExit, match="not known to have --action-noise 0.3"):
-        quickstart.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
+        demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)

@@ -1,8 +1,9 @@
 """Named configurations of the Meta-World quick start: action head x chunking x model inputs.
 
-A :class:`Variant` is what ``vla_scripts/quickstart.py`` is asked to train and evaluate (``--head``,
-``--action-chunk``, ``--execute-steps``, ``--wrist``, ``--proprio``), and what
-:mod:`prismatic.eval.metaworld.experiments` runs on several seeds. It owns the names of what a run leaves on disk,
+A :class:`QuickstartVariant` is what the quick start (:mod:`prismatic.eval.metaworld.quickstart`) is asked to
+train and evaluate (``--head``, ``--action-chunk``, ``--execute-steps``, ``--wrist``, ``--proprio``, ...), and what
+the experiment runner (``scripts/run_metaworld_experiments.py``) runs on several seeds, looking the names users type
+up in its registry of named variants. It owns the names of what a run leaves on disk,
 so that variants sharing one output folder (the same demonstrations, the same held-out goals) never overwrite
 each other:
 
@@ -17,12 +18,11 @@ each other:
 - the results ``results_<name>.json``, where ``name`` is the run name with ``-x<E>`` after ``-k<K>`` when only the
   first ``E < K`` actions of each chunk are executed (``metaworld-l1-k8-x4-wrist-proprio``).
 
-:meth:`Variant.parse` reads a name back (with or without the ``metaworld-`` prefix).
+A name is written from a variant, never read back: the runner keeps its named variants as instances of this class.
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from typing import Optional
 
@@ -43,14 +43,9 @@ EMA_DECAY = 0.999
 RECIPE_BATCH, RECIPE_STEPS, RECIPE_WARMUP = 32, 2500, 100
 WARMUP_SAMPLES = RECIPE_BATCH * RECIPE_WARMUP  # a batch that divides it divides the steps' samples too (25 times it)
 
-_NAME = re.compile(r"^metaworld(?:-(?P<head>tokens-parallel|tokens|l1)-k(?P<chunk>\d+)(?:-x(?P<execute>\d+))?)?"
-                   r"(?P<wrist>-wrist)?(?P<proprio>-proprio)?(?P<aug>-aug)?(?:-b(?P<batch>\d+))?"
-                   r"(?:-lr(?P<lr>\d+(?:\.\d+)?(?:e-?\d+)?))?"
-                   r"(?P<constant>-constant-lr)?(?P<ema>-ema)?(?:-ts(?P<train_seed>\d+))?$")
-
 
 @dataclass(frozen=True)
-class Variant:
+class QuickstartVariant:
     """One quick-start configuration. ``execute_steps``: actions of each K-chunk executed open-loop before the
     policy is queried again (``None``: all K). ``lr_schedule``: ``cosine`` (the recipe's) or ``constant``.
     ``image_aug``: train with SPEC §5's augmentation (random 90 %-area crops, colour jitter) and evaluate on the
@@ -154,7 +149,7 @@ class Variant:
         return " ".join(f"+{i}" for i in extra) if extra else "third-person"
 
     def quickstart_args(self) -> list[str]:
-        """The ``vla_scripts/quickstart.py`` flags that select this variant, every field spelled out (so that a
+        """The quick start's command-line flags that select this variant, every field spelled out (so that a
         change of the quick start's defaults never changes what a name runs)."""
         args = ["--head", self.head, "--action-chunk", str(self.chunk),
                 "--execute-steps", str(self.execute_steps or self.chunk)]
@@ -167,7 +162,7 @@ class Variant:
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
-        """The ``vla_scripts/train.py`` flags of this variant (head, chunk and execute steps, cameras, state size,
+        """The trainer's command-line flags (``vla_scripts/train.py``'s) of this variant (head, chunk and execute steps, cameras, state size,
         recipe changes)."""
         args = ["--vla.action_head", self.head, "--vla.action_chunk", str(self.chunk),
                 # saved in the checkpoint's policy settings, so every consumer executes as many per query
@@ -193,26 +188,9 @@ class Variant:
                      "--vla.warmup_steps", str(WARMUP_SAMPLES // self.batch_size)]
         return args
 
-    @classmethod
-    def parse(cls, name: str) -> Variant:
-        """The variant of a name as :attr:`name` writes it (``metaworld-l1-k8-x4-wrist``, or ``l1-k8-x4-wrist``)."""
-        full = name if name == PREFIX or name.startswith(PREFIX + "-") else f"{PREFIX}-{name}"
-        match = _NAME.match(full)
-        if match is None:
-            raise ValueError(f"cannot read a variant from {name!r}; names look like 'metaworld', 'metaworld-wrist', "
-                             f"'metaworld-l1-k8-x4-wrist-proprio' (head one of {HEADS}, -k<chunk>, -x<executed>)")
-        execute = match["execute"]
-        return cls(head=match["head"] or "tokens", chunk=int(match["chunk"] or 1),
-                   execute_steps=int(execute) if execute else None, wrist=bool(match["wrist"]),
-                   proprio=bool(match["proprio"]), lr_schedule="constant" if match["constant"] else "cosine",
-                   image_aug=bool(match["aug"]), ema=bool(match["ema"]),
-                   learning_rate=float(match["lr"]) if match["lr"] else None,
-                   train_seed=int(match["train_seed"]) if match["train_seed"] else None,
-                   batch_size=int(match["batch"]) if match["batch"] else None)
-
 
 #: The quick start's default, chosen on validation seed 102 over trainer seeds 8-10 by the rule docs/results.md wrote
 #: down before the runs: the parallel token head on 8-step chunks, 4 executed per query, with the wrist camera (98 /
-#: 92 / 100 %, against 50 / 87 / 82 % for the previous default, the l1 head of ``Variant("l1", 8, 4, wrist=True)``);
-#: the first release's token head, third-person only, is ``Variant()``.
-QUICKSTART_DEFAULT = Variant("tokens-parallel", 8, 4, wrist=True)
+#: 92 / 100 %, against 50 / 87 / 82 % for the previous default, the l1 head of ``QuickstartVariant("l1", 8, 4,
+#: wrist=True)``); the first release's token head, third-person only, is ``QuickstartVariant()``.
+QUICKSTART_DEFAULT = QuickstartVariant("tokens-parallel", 8, 4, wrist=True)

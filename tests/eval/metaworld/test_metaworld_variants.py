@@ -1,18 +1,19 @@
-"""Variant names: the default keeps the first release's name, inputs and chunking are in the names, execute_steps
-only in the results name (variants that differ only there share a trained model), and names read back."""
+"""Quick-start variant names: the default keeps the first release's name, inputs and chunking are in the names,
+execute_steps only in the results name (variants that differ only there share a trained model), and different
+variants get different names."""
 
 from __future__ import annotations
 
 import pytest
 
-from prismatic.eval.metaworld.variants import Variant
+from prismatic.eval.metaworld.variants import QuickstartVariant
 
 
 def test_names_and_flags() -> None:
-    default = Variant()
+    default = QuickstartVariant()
     assert default.name == default.run_name == "metaworld" and default.is_first_release
     assert default.inputs == ["primary"] and default.inputs_label == "third-person"
-    full = Variant("l1", 8, 4, wrist=True, proprio=True)
+    full = QuickstartVariant("l1", 8, 4, wrist=True, proprio=True)
     assert full.run_name == "metaworld-l1-k8-wrist-proprio" and full.name == "metaworld-l1-k8-x4-wrist-proprio"
     assert full.inputs == ["primary", "wrist", "proprio"] and full.head_label == "l1 K=8, execute 4"
     assert full.quickstart_args() == ["--head", "l1", "--action-chunk", "8", "--execute-steps", "4", "--wrist",
@@ -23,39 +24,39 @@ def test_names_and_flags() -> None:
     # the execute steps train into the checkpoint's policy settings, where every consumer reads them
     assert full.train_args() == ["--vla.action_head", "l1", "--vla.action_chunk", "8", "--vla.execute_steps", "4",
                                  "--vla.camera_views", "[primary, wrist]", "--vla.proprio_dim", "4"]
-    assert Variant(wrist=True).name == "metaworld-wrist" and Variant("l1", 8, 8) == Variant("l1", 8)
-    constant = Variant(wrist=True, lr_schedule="constant")
+    assert QuickstartVariant(wrist=True).name == "metaworld-wrist" and QuickstartVariant("l1", 8, 8) == QuickstartVariant("l1", 8)
+    constant = QuickstartVariant(wrist=True, lr_schedule="constant")
     assert constant.name == constant.run_name == "metaworld-wrist-constant-lr" and not constant.is_first_release
     assert constant.quickstart_args()[-4:] == ["--wrist", "--no-proprio", "--lr-schedule", "constant"]
     assert constant.train_args()[-2:] == ["--vla.lr_schedule", "constant"] and "lr" not in " ".join(default.train_args())
     assert constant.head_label == "tokens K=1, constant lr"
-    aug = Variant(image_aug=True)
+    aug = QuickstartVariant(image_aug=True)
     assert aug.name == aug.run_name == "metaworld-aug" and not aug.is_first_release and aug.inputs == ["primary"]
     assert aug.quickstart_args()[-1] == "--image-aug" and aug.train_args()[-2:] == ["--vla.image_aug", "true"]
     assert "image_aug" not in " ".join(default.train_args()) and aug.head_label == "tokens K=1, image aug"
-    assert Variant(wrist=True, image_aug=True, lr_schedule="constant").name == "metaworld-wrist-aug-constant-lr"
-    ema = Variant("l1", 8, 4, wrist=True, ema=True)
+    assert QuickstartVariant(wrist=True, image_aug=True, lr_schedule="constant").name == "metaworld-wrist-aug-constant-lr"
+    ema = QuickstartVariant("l1", 8, 4, wrist=True, ema=True)
     assert (ema.name, ema.run_name) == ("metaworld-l1-k8-x4-wrist-ema", "metaworld-l1-k8-wrist-ema")
     assert ema.quickstart_args()[-1] == "--ema" and ema.train_args()[-2:] == ["--vla.ema_decay", "0.999"]
     assert "ema" not in " ".join(default.train_args()) and ema.head_label == "l1 K=8, execute 4, EMA 0.999"
-    peak = Variant("l1", 8, 4, wrist=True, learning_rate=5e-4)
+    peak = QuickstartVariant("l1", 8, 4, wrist=True, learning_rate=5e-4)
     assert (peak.name, peak.run_name) == ("metaworld-l1-k8-x4-wrist-lr0.0005", "metaworld-l1-k8-wrist-lr0.0005")
     assert peak.quickstart_args()[-2:] == ["--learning-rate", "0.0005"]
     assert peak.train_args()[-2:] == ["--vla.learning_rate", "0.0005"] and peak.head_label.endswith("peak lr 0.0005")
     assert "learning" not in " ".join(default.train_args() + default.quickstart_args())
-    assert Variant(learning_rate=2e-5, lr_schedule="constant", ema=True).name == "metaworld-lr2e-05-constant-lr-ema"
-    rerun = Variant("l1", 8, 4, wrist=True, train_seed=8)
+    assert QuickstartVariant(learning_rate=2e-5, lr_schedule="constant", ema=True).name == "metaworld-lr2e-05-constant-lr-ema"
+    rerun = QuickstartVariant("l1", 8, 4, wrist=True, train_seed=8)
     assert (rerun.name, rerun.run_name) == ("metaworld-l1-k8-x4-wrist-ts8", "metaworld-l1-k8-wrist-ts8")
     assert rerun.quickstart_args()[-2:] == ["--train-seed", "8"] and rerun.train_args()[-2:] == ["--seed", "8"]
     assert rerun.head_label.endswith("trainer seed 8") and "--seed" not in default.train_args()
-    assert Variant(train_seed=0).name == "metaworld-ts0"  # seed 0 is a seed, not "the default"
-    half = Variant("l1", 8, 4, wrist=True, batch_size=16, train_seed=8)
+    assert QuickstartVariant(train_seed=0).name == "metaworld-ts0"  # seed 0 is a seed, not "the default"
+    half = QuickstartVariant("l1", 8, 4, wrist=True, batch_size=16, train_seed=8)
     assert (half.name, half.run_name) == ("metaworld-l1-k8-x4-wrist-b16-ts8", "metaworld-l1-k8-wrist-b16-ts8")
     assert half.quickstart_args()[-4:] == ["--train-seed", "8", "--batch-size", "16"]
     assert half.train_args()[-8:] == ["--vla.global_batch_size", "16", "--vla.per_device_batch_size", "16",
                                       "--vla.max_steps", "5000", "--vla.warmup_steps", "200"]  # the recipe's samples
     assert half.head_label == "l1 K=8, execute 4, batch 16, trainer seed 8"
-    assert Variant(batch_size=32) == Variant() and Variant(batch_size=32).name == "metaworld"  # the recipe's batch
+    assert QuickstartVariant(batch_size=32) == QuickstartVariant() and QuickstartVariant(batch_size=32).name == "metaworld"  # the recipe's batch
 
 
 def test_the_recipe_constants_are_the_registered_recipes() -> None:
@@ -67,34 +68,35 @@ def test_the_recipe_constants_are_the_registered_recipes() -> None:
         RECIPE_BATCH, RECIPE_BATCH, RECIPE_STEPS, RECIPE_WARMUP)
 
 
-@pytest.mark.parametrize("variant", [Variant(), Variant(wrist=True), Variant(proprio=True), Variant("l1", 8),
-                                     Variant("l1", 8, 4, True, True), Variant("tokens-parallel", 4, 2, True),
-                                     Variant(lr_schedule="constant"), Variant("l1", 8, 4, True, True, "constant"),
-                                     Variant(image_aug=True), Variant("l1", 8, 4, True, False, "constant", True),
-                                     Variant("l1", 8, 4, True, ema=True), Variant(image_aug=True, ema=True),
-                                     Variant("l1", 8, 4, True, learning_rate=5e-4),
-                                     Variant(image_aug=True, lr_schedule="constant", learning_rate=3e-5, ema=True),
-                                     Variant("l1", 8, 4, True, train_seed=9),
-                                     Variant(proprio=True, learning_rate=5e-4, ema=True, train_seed=12),
-                                     Variant("l1", 8, 4, True, batch_size=16),
-                                     Variant(image_aug=True, batch_size=64, learning_rate=2e-3, train_seed=1)])
-def test_names_read_back(variant: Variant) -> None:
-    assert Variant.parse(variant.name) == variant
-    assert Variant.parse(variant.name.removeprefix("metaworld-")) == variant
+DISTINCT = [QuickstartVariant(), QuickstartVariant(wrist=True), QuickstartVariant(proprio=True),
+            QuickstartVariant("l1", 8),
+            QuickstartVariant("l1", 8, 4, True, True), QuickstartVariant("tokens-parallel", 4, 2, True),
+            QuickstartVariant(lr_schedule="constant"), QuickstartVariant("l1", 8, 4, True, True, "constant"),
+            QuickstartVariant(image_aug=True), QuickstartVariant("l1", 8, 4, True, False, "constant", True),
+            QuickstartVariant("l1", 8, 4, True, ema=True), QuickstartVariant(image_aug=True, ema=True),
+            QuickstartVariant("l1", 8, 4, True, learning_rate=5e-4),
+            QuickstartVariant(image_aug=True, lr_schedule="constant", learning_rate=3e-5, ema=True),
+            QuickstartVariant("l1", 8, 4, True, train_seed=9),
+            QuickstartVariant(proprio=True, learning_rate=5e-4, ema=True, train_seed=12),
+            QuickstartVariant("l1", 8, 4, True, batch_size=16),
+            QuickstartVariant(image_aug=True, batch_size=64, learning_rate=2e-3, train_seed=1)]
+
+
+def test_a_name_says_which_variant() -> None:
+    """Different configurations get different names (what the runner's registry of named variants relies on)."""
+    assert len({v.name for v in DISTINCT}) == len(set(DISTINCT)) == len(DISTINCT)
 
 
 def test_bad_names_and_settings_say_what_is_wrong() -> None:
-    with pytest.raises(ValueError, match="cannot read a variant"):
-        Variant.parse("metaworld-l2-k8")
     with pytest.raises(ValueError, match="execute_steps"):
-        Variant("l1", 4, 5)
+        QuickstartVariant("l1", 4, 5)
     with pytest.raises(ValueError, match="unknown action head"):
-        Variant("diffusion")
+        QuickstartVariant("diffusion")
     with pytest.raises(ValueError, match="learning-rate schedule"):
-        Variant(lr_schedule="linear")
+        QuickstartVariant(lr_schedule="linear")
     with pytest.raises(ValueError, match="peak learning rate must be > 0"):
-        Variant(learning_rate=-1e-3)
+        QuickstartVariant(learning_rate=-1e-3)
     with pytest.raises(ValueError, match="batch must divide the recipe's 3200 warm-up samples"):
-        Variant(batch_size=24)
+        QuickstartVariant(batch_size=24)
     with pytest.raises(ValueError, match="trainer's seed must be >= 0"):
-        Variant(train_seed=-1)
+        QuickstartVariant(train_seed=-1)

@@ -1,7 +1,7 @@
 """The experiment runner with a stand-in quick start (a script that writes results, or fails, or hangs) and a
 stand-in timing: finished variants are skipped on a restart, a failed one is recorded and retried, the table
 shows both, and the seed protocol and one-settings-per-folder rule hold. (The real quick start runs in
-tests/vla_scripts/test_quickstart.py.)"""
+tests/vla_scripts/test_quickstart.py; its named variants in test_metaworld_named_variants.py.)"""
 
 from __future__ import annotations
 
@@ -12,9 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from prismatic.eval.metaworld import experiments
+from script_packages import load_script_module
+
 from prismatic.eval.metaworld import variants as variants_module
-from prismatic.eval.metaworld.variants import Variant
+from prismatic.eval.metaworld.variants import QuickstartVariant
+
+experiments = load_script_module("metaworld_experiments", "runner")
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 
 FAKE_QUICKSTART = textwrap.dedent('''
     import argparse, importlib.util, json, os, pathlib, sys, time
@@ -23,7 +27,7 @@ FAKE_QUICKSTART = textwrap.dedent('''
     spec = importlib.util.spec_from_file_location("variants", VARIANTS_PY)
     variants = sys.modules["variants"] = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(variants)
-    Variant = variants.Variant
+    QuickstartVariant = variants.QuickstartVariant
 
     p = argparse.ArgumentParser()
     for flag in ("--out", "--seed", "--head", "--action-chunk", "--execute-steps", "--tasks", "--train-seed"):
@@ -33,7 +37,7 @@ FAKE_QUICKSTART = textwrap.dedent('''
     p.add_argument("--quick", action="store_true")
     a = p.parse_args()
     out = pathlib.Path(a.out)
-    v = Variant(a.head, int(a.action_chunk), int(a.execute_steps) if a.execute_steps else None, a.wrist, a.proprio,
+    v = QuickstartVariant(a.head, int(a.action_chunk), int(a.execute_steps) if a.execute_steps else None, a.wrist, a.proprio,
                 train_seed=int(a.train_seed) if a.train_seed else None)
     with open(out.parent / "calls.txt", "a") as f:
         f.write(" ".join(sys.argv[1:]) + "\\n")
@@ -64,7 +68,7 @@ class _Timing:
     def __init__(self) -> None:
         self.calls: list[tuple[Path, str]] = []
 
-    def __call__(self, checkpoint: Path, variant: Variant) -> dict:
+    def __call__(self, checkpoint: Path, variant: QuickstartVariant) -> dict:
         self.calls.append((checkpoint, variant.name))
         return {"threads": 1, "batch": {"1": {"actions_per_s": 10.0}, "8": {"actions_per_s": 40.0}}}
 
@@ -76,7 +80,7 @@ def _calls(out: Path) -> list[str]:
 
 def test_runs_skips_finished_and_records_a_failure(tmp_path: Path, fake_quickstart: list[str]) -> None:
     out = tmp_path / "exp"
-    variants = [Variant(), Variant("l1", 8, 4, wrist=True), Variant(wrist=True, proprio=True)]
+    variants = [QuickstartVariant(), QuickstartVariant("l1", 8, 4, wrist=True), QuickstartVariant(wrist=True, proprio=True)]
     timing = _Timing()
     records = experiments.run_experiments(out, variants, [100], "validation", fake_quickstart, measure=timing,
                                           quickstart_args=["--quick"])
@@ -109,7 +113,7 @@ def test_runs_skips_finished_and_records_a_failure(tmp_path: Path, fake_quicksta
 
 def test_a_hanging_variant_is_killed_and_recorded(tmp_path: Path, fake_quickstart: list[str]) -> None:
     out = tmp_path / "exp"
-    (record,) = experiments.run_experiments(out, [Variant(proprio=True)], [101], "validation", fake_quickstart,
+    (record,) = experiments.run_experiments(out, [QuickstartVariant(proprio=True)], [101], "validation", fake_quickstart,
                                             measure=_Timing(), timeout_s=2)
     assert record["status"] == "failed" and "killed" in record["error"] and record["wall_minutes"] < 0.5
 
@@ -153,7 +157,7 @@ def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_q
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.setattr(experiments.os, "cpu_count", lambda: 6)
     out = tmp_path / "exp"
-    records = experiments.run_experiments(out, [Variant(wrist=True)], [0, 1, 2], "test", fake_quickstart,
+    records = experiments.run_experiments(out, [QuickstartVariant(wrist=True)], [0, 1, 2], "test", fake_quickstart,
                                           measure=_Timing(), jobs=3)
     assert [(r["seed"], r["status"], r["torch_threads"]) for r in records] == [(0, "ok", "2"), (1, "ok", "2"),
                                                                                (2, "ok", "2")]
@@ -162,7 +166,7 @@ def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_q
     assert max(begin for begin, *_ in spans) < min(end for _, end, _ in spans)  # all three were running at once
     assert "mean of 3 seeds (range)" in (out / "table_test.md").read_text()
     with pytest.raises(ValueError, match="jobs"):
-        experiments.run_experiments(out, [Variant()], [0], "test", fake_quickstart, measure=_Timing(), jobs=0)
+        experiments.run_experiments(out, [QuickstartVariant()], [0], "test", fake_quickstart, measure=_Timing(), jobs=0)
 
 
 def test_a_seeds_variants_run_side_by_side(tmp_path: Path, fake_quickstart: list[str], monkeypatch) -> None:
@@ -170,7 +174,7 @@ def test_a_seeds_variants_run_side_by_side(tmp_path: Path, fake_quickstart: list
     tests/vla_scripts/test_quickstart.py); a variant given twice runs once."""
     monkeypatch.setenv("FAKE_SLEEP", "2")
     out = tmp_path / "exp"
-    runs = [Variant("l1", 8, 4, wrist=True, train_seed=s) for s in (8, 9, 10)]
+    runs = [QuickstartVariant("l1", 8, 4, wrist=True, train_seed=s) for s in (8, 9, 10)]
     records = experiments.run_experiments(out, [*runs, runs[1]], [102], "validation", fake_quickstart,
                                           measure=_Timing(), jobs=3)
     assert [(r["variant"], r["status"]) for r in records] == [(v.name, "ok") for v in runs]
@@ -191,13 +195,13 @@ def test_stopping_a_parallel_runner_takes_every_running_quick_start_down(tmp_pat
     out = tmp_path / "exp"
     runner = textwrap.dedent(f"""
         import sys
-        from prismatic.eval.metaworld import experiments
-        from prismatic.eval.metaworld.variants import Variant
-        experiments.run_experiments({str(out)!r}, [Variant()], [0, 1], "test", {fake_quickstart!r},
+        from metaworld_experiments import runner as experiments  # found in the cwd, scripts/
+        from prismatic.eval.metaworld.variants import QuickstartVariant
+        experiments.run_experiments({str(out)!r}, [QuickstartVariant()], [0, 1], "test", {fake_quickstart!r},
                                     measure=lambda c, v: {{}}, jobs=2)
     """)
     children = ["pgrep", "-f", f"fake_quickstart.py --out {out}"]
-    proc = subprocess.Popen([sys.executable, "-c", runner], env={**os.environ, "FAKE_SLEEP": "120"})
+    proc = subprocess.Popen([sys.executable, "-c", runner], env={**os.environ, "FAKE_SLEEP": "120"}, cwd=SCRIPTS)
     try:
         deadline = time.time() + 120
         while len(_calls(out)) < 2 and time.time() < deadline:  # both quick starts have started

@@ -1,7 +1,8 @@
 """An unattended, restartable runner of Meta-World quick-start variants on several seeds, and their results table.
 
-Command line: ``scripts/run_metaworld_experiments.py``. Each (variant, seed) is one quick start (``--out
-OUT/seed<S> --seed S`` plus the variant's flags, :class:`~.variants.Variant`) in its own process, logged to
+Command line: ``scripts/run_metaworld_experiments.py``. Each (variant, seed) is one quick start (``python -m
+prismatic.eval.metaworld.quickstart --out OUT/seed<S> --seed S`` plus the variant's flags,
+:class:`~prismatic.eval.metaworld.variants.QuickstartVariant`) in its own process, logged to
 ``OUT/logs/<variant>_seed<S>.log``. All variants of a seed share ``OUT/seed<S>``: the demonstrations
 (``OUT/seed<S>/data``, collected by the first variant to run), the held-out goals and the baselines; each trains
 its own ``runs/<run>`` and writes its own ``results_<variant>.json``. After a successful quick start the runner
@@ -21,7 +22,7 @@ of quick-start settings (so ``--quick`` numbers never land in a table of full ru
 the table ``OUT/table_<phase>.md`` is rewritten from the records, so it is current even while the runner works.
 
 With ``jobs > 1`` that many quick starts run at once: first the first variant of every seed, then the seeds' other
-variants as workers free up. Variants of one seed may run side by side (three trainer seeds of one recipe,
+variants as workers free up. QuickstartVariants of one seed may run side by side (three trainer seeds of one recipe,
 ``-ts8``, ``-ts9``, ``-ts10``): the quick start collects a folder's demonstrations under a lock, so one of them
 collects and the others wait for it and reuse them. Every quick start gets ``cores / jobs`` torch threads
 (``OMP_NUM_THREADS``) unless the caller set it: on 2 cores, three runs as three one-thread processes keep both cores
@@ -40,6 +41,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -47,25 +49,26 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
-from prismatic.eval.metaworld.variants import Variant
+from metaworld_experiments.named_variants import VALIDATION_GRID
+from metaworld_experiments.table import format_table
+
+from prismatic.eval.metaworld.variants import QuickstartVariant
 from prismatic.util.jsonable import write_json_atomic
 
 VALIDATION_SEEDS = (100, 101, 102)
 TEST_SEEDS = (0, 1, 2)
 PHASE_SEEDS = {"validation": VALIDATION_SEEDS, "test": TEST_SEEDS}
-#: The validation grid: heads {tokens K=1, l1 K=8 executing 4} x inputs {third-person, +wrist, +wrist +proprio}.
-VALIDATION_HEADS = (Variant("tokens", 1), Variant("l1", 8, 4))
-VALIDATION_INPUTS = ((False, False), (True, False), (True, True))
+#: How the runner starts a quick start: its module entry point, in this interpreter.
+QUICKSTART_COMMAND = (sys.executable, "-m", "prismatic.eval.metaworld.quickstart")
 DEFAULT_TIMEOUT_H = 4.0  # one variant: about 25-40 min on 2 cores; a hang is killed after this
 LOG_TAIL_CHARS = 3000
 
-Measure = Callable[[Path, Variant], dict]
+Measure = Callable[[Path, QuickstartVariant], dict]
 
 
-def validation_grid() -> list[Variant]:
-    """The six validation variants, tokens head first."""
-    return [Variant(h.head, h.chunk, h.execute_steps, wrist, proprio)
-            for h in VALIDATION_HEADS for wrist, proprio in VALIDATION_INPUTS]
+def validation_grid() -> list[QuickstartVariant]:
+    """The six validation variants, tokens head first (``named_variants.VALIDATION_GRID``)."""
+    return list(VALIDATION_GRID)
 
 
 def check_seeds(phase: str, seeds: Sequence[int]) -> None:
@@ -78,7 +81,7 @@ def check_seeds(phase: str, seeds: Sequence[int]) -> None:
                          f"{list(seeds)}")
 
 
-def default_measure(checkpoint: Path, variant: Variant) -> dict:
+def default_measure(checkpoint: Path, variant: QuickstartVariant) -> dict:
     """Actions per second of ``checkpoint`` at batch 1 and 8, one torch thread, in a fresh process."""
     from prismatic.bench.policy_speed import measure_in_subprocess
 
@@ -204,12 +207,14 @@ def _tail(path: Path, chars: int = LOG_TAIL_CHARS) -> str:
         return ""
 
 
-def record_path(out: Path, variant: Variant, seed: int) -> Path:
+def record_path(out: Path, variant: QuickstartVariant, seed: int) -> Path:
+    """Where the record of (``variant``, ``seed``) is written."""
     return out / "records" / f"{variant.name}_seed{seed}.json"
 
 
-def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequence[str],
-            quickstart_args: Sequence[str] = (), measure: Measure = default_measure,
+def run_one(out: Path, variant: QuickstartVariant, seed: int, phase: str,
+            quickstart: Sequence[str] = QUICKSTART_COMMAND, quickstart_args: Sequence[str] = (),
+            measure: Measure = default_measure,
             timeout_s: float = DEFAULT_TIMEOUT_H * 3600, log: Callable[[str], None] = print,
             env: Optional[Mapping[str, str]] = None) -> dict[str, Any]:
     """Run (or finish) one (variant, seed) and write its record; see the module docstring. Never raises for a
@@ -254,13 +259,14 @@ def run_one(out: Path, variant: Variant, seed: int, phase: str, quickstart: Sequ
     return record
 
 
-def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: Sequence[int], phase: str,
-                    quickstart: Sequence[str], *, quickstart_args: Sequence[str] = (),
+def run_experiments(out: str | os.PathLike, variants: Sequence[QuickstartVariant], seeds: Sequence[int], phase: str,
+                    quickstart: Sequence[str] = QUICKSTART_COMMAND, *, quickstart_args: Sequence[str] = (),
                     measure: Measure = default_measure, timeout_s: float = DEFAULT_TIMEOUT_H * 3600,
                     jobs: int = 1) -> list[dict[str, Any]]:
     """Run every (variant, seed) not yet recorded as ``ok``, ``jobs`` at a time; returns all their records
     (seed-major) and writes ``OUT/table_<phase>.md``. ``quickstart`` is the command that starts the quick start
-    (``[python, vla_scripts/quickstart.py]``); ``quickstart_args`` go to every call (``--quick``, ``--tasks ...``)."""
+    (:data:`QUICKSTART_COMMAND`: ``python -m prismatic.eval.metaworld.quickstart``); ``quickstart_args`` go to
+    every call (``--quick``, ``--tasks ...``)."""
     check_seeds(phase, seeds)
     variants = list({v.name: v for v in variants}.values())  # a name given twice runs once
     if not variants:
@@ -275,7 +281,7 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
            else {"OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 1) // jobs))})
     table_lock, stop = threading.Lock(), threading.Event()
 
-    def run_pair(variant: Variant, seed: int) -> Optional[dict[str, Any]]:
+    def run_pair(variant: QuickstartVariant, seed: int) -> Optional[dict[str, Any]]:
         if stop.is_set():
             return None
         path = record_path(out, variant, seed)
@@ -314,7 +320,7 @@ def run_experiments(out: str | os.PathLike, variants: Sequence[Variant], seeds: 
     return records
 
 
-def write_table(out: Path, phase: str, variants: Sequence[Variant], seeds: Sequence[int]) -> Path:
+def write_table(out: Path, phase: str, variants: Sequence[QuickstartVariant], seeds: Sequence[int]) -> Path:
     """``OUT/table_<phase>.md`` from the records on disk (missing ones show as pending)."""
     records = []
     for variant in variants:
@@ -326,72 +332,3 @@ def write_table(out: Path, phase: str, variants: Sequence[Variant], seeds: Seque
     path = out / f"table_{phase}.md"
     path.write_text(f"{phase} phase, seeds {list(seeds)}\n\n{table}\n")
     return path
-
-
-def _pct(rate: float, stderr: Optional[float] = None) -> str:
-    return f"{100 * rate:.0f}%" + (f" ± {100 * stderr:.0f}" if stderr is not None else "")
-
-
-def _spread(rates: Sequence[float]) -> str:
-    """The mean of per-seed rates with their range: ``75% (50-100)``."""
-    return f"{100 * sum(rates) / len(rates):.0f}% ({100 * min(rates):.0f}-{100 * max(rates):.0f})"
-
-
-def _minutes(value: Optional[float]) -> str:
-    return "-" if value is None else f"{value:.1f}"
-
-
-def _row(cells: Sequence[str]) -> str:
-    return "| " + " | ".join(cells) + " |"
-
-
-def _mean(records: Sequence[Mapping[str, Any]], get: Callable[[Mapping[str, Any]], float]) -> float:
-    return sum(get(r) for r in records) / len(records)
-
-
-def _end_to_end(results: Mapping[str, Any]) -> Optional[float]:
-    """A quick start's end-to-end minutes, or ``None`` when that call resumed its training or reused demonstrations
-    or a trained model (its minutes are then only part of a run; records from before the field count as whole)."""
-    return results.get("end_to_end_minutes") if results.get("end_to_end_complete", True) else None
-
-
-def format_table(records: Sequence[Mapping[str, Any]], variants: Mapping[str, Variant]) -> str:
-    """A Markdown table for ``docs/results.md``: one row per (variant, seed), success per task (± binomial standard
-    error) and mean, training minutes (the training loop's), the quick start's end-to-end minutes (``-`` for a call
-    that resumed or reused part of its run), and actions per second at batch 1 and 8 (executed actions, one torch
-    thread, this machine's CPU); a variant on several seeds gets a row with the seeds' means and, for success, their
-    range."""
-    tasks = list(dict.fromkeys(t for r in records if r.get("status") == "ok" for t in r["results"]["tasks"]))
-    head = ["head", "inputs", "seed", *tasks, "mean", "training (min)", "end to end (min)", "actions/s, batch 1",
-            "actions/s, batch 8"]
-    lines = [_row(head), "|---" * len(head) + "|"]
-    by_variant: dict[str, list[Mapping[str, Any]]] = {}
-    for r in records:
-        by_variant.setdefault(r["variant"], []).append(r)
-    for name, rows in by_variant.items():
-        v = variants.get(name) or Variant.parse(name)
-        label = [v.head_label, v.inputs_label]
-        for r in rows:
-            if r.get("status") != "ok":
-                error = str(r.get("error", "?")).replace("|", "/").splitlines()[0][:80]
-                what = f"failed ({r.get('stage', '?')}: {error})" if r.get("status") == "failed" else "pending"
-                lines.append(_row([*label, str(r["seed"]), *["-"] * len(tasks), what, "-", "-", "-", "-"]))
-                continue
-            res, speed = r["results"], r["speed"]["batch"]
-            cells = [_pct(res["tasks"][t]["success_rate"], res["tasks"][t]["stderr"]) if t in res["tasks"] else "-"
-                     for t in tasks]
-            lines.append(_row([*label, str(r["seed"]), *cells,
-                               f"**{_pct(res['mean_success_rate'], res['mean_success_stderr'])}**",
-                               f"{res['train_minutes']:.1f}", _minutes(_end_to_end(res)),
-                               f"{speed['1']['actions_per_s']:.1f}", f"{speed['8']['actions_per_s']:.1f}"]))
-        done = [r for r in rows if r.get("status") == "ok"]
-        if len(done) > 1:
-            cells = [_spread([r["results"]["tasks"][t]["success_rate"] for r in done]) for t in tasks]
-            ends = [_end_to_end(r["results"]) for r in done]
-            lines.append(_row([*label, f"mean of {len(done)} seeds (range)", *cells,
-                               f"**{_spread([r['results']['mean_success_rate'] for r in done])}**",
-                               f"{_mean(done, lambda r: r['results']['train_minutes']):.1f}",
-                               _minutes(sum(ends) / len(ends) if None not in ends else None),
-                               f"{_mean(done, lambda r: r['speed']['batch']['1']['actions_per_s']):.1f}",
-                               f"{_mean(done, lambda r: r['speed']['batch']['8']['actions_per_s']):.1f}"]))
-    return "\n".join(lines)
