@@ -9,7 +9,7 @@
 
 ``--video-codec none`` (the default) keeps frames as PNG (lossless); ``av1`` is lerobot's default (lossy).
 ``--repo-id`` reads a hub dataset from the local caches only (download it first: ``hf download ORG/NAME
---repo-type dataset``). The conversion itself: :mod:`prismatic.vla.datasets.lerobot.convert`.
+--repo-type dataset``). The conversion itself: :mod:`prismatic.vla.datasets.convert_formats`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import re
 import sys
 from typing import Optional
 
-from prismatic.vla.datasets.lerobot.convert import lerobot_to_rlds, registration_snippet, rlds_to_lerobot
+from prismatic.vla.datasets.convert_formats import lerobot_to_rlds, registration_snippet, rlds_to_lerobot
 from prismatic.vla.datasets.lerobot.meta import LeRobotFormatError, resolve_repo_id
 
 

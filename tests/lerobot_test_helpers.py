@@ -230,7 +230,7 @@ def identity(traj: dict[str, Any]) -> dict[str, Any]:
 def register_twins(rlds_name: str, lerobot_name: str, lerobot_root: Path, camera: str = CAMERA, **extra: Any) -> None:
     """Register an RLDS dataset and a LeRobot dataset holding the same episodes, read the same way."""
     from prismatic.vla.datasets.lerobot.config import register_lerobot_dataset
-    from prismatic.vla.datasets.rlds.oxe.registry import register_dataset
+    from prismatic.vla.datasets.oxe.registry import register_dataset
 
     register_dataset(rlds_name, {"image_obs_keys": {"primary": "image"}, "state_obs_keys": ["state"],
                                  "state_encoding": -1, "action_encoding": 1, **extra}, identity, overwrite=True)

@@ -45,6 +45,6 @@ MIX_CONFIG: dict[str, Any] = {
 
 
 def register_mix(name: str, **extra: Any) -> None:
-    from prismatic.vla.datasets.rlds.oxe.registry import register_dataset
+    from prismatic.vla.datasets.oxe.registry import register_dataset
 
     register_dataset(name, {**MIX_CONFIG, **extra}, identity, overwrite=True)

@@ -2,7 +2,7 @@
 #   python vla_scripts/train.py --config_path configs/finetune/lora-my-rlds-dataset.yaml
 #
 # 1. Register your dataset in a Python file (README, "Your own data"), e.g. my_datasets.py:
-#      from prismatic.vla.datasets.rlds.oxe import ActionEncoding, StateEncoding, register_dataset
+#      from prismatic.vla.datasets.oxe import ActionEncoding, StateEncoding, register_dataset
 #      register_dataset("my_robot", {"image_obs_keys": {"primary": "image"}, ...})
 #    and name that file under dataset_modules below (a .py path or a dotted module name).
 # 2. Put the RLDS dataset at DATA_ROOT/my_robot/VERSION/ (scripts/convert_to_rlds.py writes one from a folder of

@@ -32,7 +32,7 @@ def write_format_twins(data_dir: str | Path, *, episodes: int = 16, steps: int =
                        video_codec: str = "av1", frame_encoding: str = "png") -> dict[str, Path]:
     """The tiny ``bridge_orig`` episodes as LeRobot ``bench_lerobot`` (``video_codec``, lerobot's defaults) and as
     RLDS ``bench_rlds`` (its decoded frames as PNG: the same pixels), in ``data_dir``; registers both."""
-    from prismatic.vla.datasets.lerobot.convert import lerobot_to_rlds, rlds_to_lerobot
+    from prismatic.vla.datasets.convert_formats import lerobot_to_rlds, rlds_to_lerobot
     from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
 
     data_dir = Path(data_dir)
@@ -51,7 +51,7 @@ def register_format_twins(data_dir: str | Path, frame_encoding: str = "png") -> 
     """Register ``bench_rlds`` / ``bench_lerobot`` (identity transforms, the scene camera, 7-D actions; the LeRobot
     frames wait in the shuffle buffer as ``frame_encoding``)."""
     from prismatic.vla.datasets.lerobot.config import identity_transform, register_lerobot_dataset
-    from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, register_dataset
+    from prismatic.vla.datasets.oxe.registry import ActionEncoding, StateEncoding, register_dataset
 
     register_dataset("bench_rlds", {"image_obs_keys": {"primary": "image_0"}, "state_obs_keys": ["state"],
                                     "state_encoding": StateEncoding.NONE, "action_encoding": ActionEncoding.EEF_POS},

@@ -23,7 +23,7 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     vla_id: str = "prism-dinosiglip-224px+mx-oxe-magic-soup-plus"
     #: a registered model config (prismatic.conf.models); weights from --pretrained_checkpoint when given
     base_vlm: str = "prism-dinosiglip-224px+7b"
-    #: a registered mixture or dataset name (prismatic.vla.datasets.rlds.oxe)
+    #: a registered mixture or dataset name (prismatic.vla.datasets.oxe)
     data_mix: str = "oxe_magic_soup_plus_minus"
     shuffle_buffer_size: int = 256_000
     image_aug: bool = False

@@ -40,7 +40,7 @@ ABSOLUTE_GRIPPER_ENCODINGS = ("EEF_POS", "EEF_POS_GRIPPER")
 def gripper_convention(dataset_names: list[str]) -> str:
     """The gripper convention of the mixture's standardized actions: SPEC §3's absolute one for end-effector
     datasets (and for datasets this process has not registered), ``raw`` when any dataset is of another encoding."""
-    from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS
+    from prismatic.vla.datasets.oxe.registry import OXE_DATASET_CONFIGS
 
     encodings = {getattr(OXE_DATASET_CONFIGS.get(n, {}).get("action_encoding"), "name", "EEF_POS")
                  for n in dataset_names}

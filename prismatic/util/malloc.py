@@ -9,7 +9,7 @@ fixed in ``traj_transforms.flatten_to_frames``). Two arenas keep the free space 
 it; on the quick start's data the pipeline alone grew 0.25 instead of 1.2 MB a batch and held 3.2 instead of
 4.3 GB after 800 batches, at the same speed (docs/benchmarks.md, "Host memory of the data pipeline").
 
-:func:`cap_malloc_arenas` is called by :mod:`prismatic.vla.datasets.rlds.tf_setup` before TensorFlow is imported,
+:func:`cap_malloc_arenas` is called by :mod:`prismatic.vla.datasets.pipeline.tf_setup` before TensorFlow is imported,
 so every process that runs the pipeline gets the cap before its threads start. Setting ``MALLOC_ARENA_MAX`` in the
 environment overrides it (glibc reads it at start-up; ``MALLOC_ARENA_MAX=0`` restores glibc's default).
 """

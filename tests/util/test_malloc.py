@@ -21,7 +21,7 @@ PROBE = textwrap.dedent("""
         from prismatic.util.malloc import cap_malloc_arenas
         print("capped" if cap_malloc_arenas() else "not capped")
     elif sys.argv[1] == "pipeline":
-        import prismatic.vla.datasets.rlds.tf_setup  # noqa: F401  (caps before TensorFlow starts its threads)
+        import prismatic.vla.datasets.pipeline.tf_setup  # noqa: F401  (caps before TensorFlow starts its threads)
     held, barrier = [], threading.Barrier(17)
     def work():
         held.append([bytearray(4096) for _ in range(256)])

@@ -37,8 +37,8 @@ def jpeg_resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
     TensorFlow comes in through the data pipeline's ``tf_setup`` (on first use), which hides the GPUs from it: on a
     GPU machine it would otherwise reserve their memory at the first op and starve the policy's model."""
-    from prismatic.vla.datasets.rlds.obs_transforms import resize_image
-    from prismatic.vla.datasets.rlds.tf_setup import hide_gpus_from_tensorflow, tf
+    from prismatic.vla.datasets.pipeline.obs_transforms import resize_image
+    from prismatic.vla.datasets.pipeline.tf_setup import hide_gpus_from_tensorflow, tf
 
     hide_gpus_from_tensorflow()
     encoded = tf.image.encode_jpeg(np.ascontiguousarray(image))

@@ -35,8 +35,8 @@ import numpy as np
 import tensorflow_datasets as tfds
 
 from prismatic.eval.metaworld.env import from_env_action, to_env_action
-from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, Trajectory, register_dataset
-from prismatic.vla.datasets.rlds.tf_setup import tf
+from prismatic.vla.datasets.oxe.registry import ActionEncoding, StateEncoding, Trajectory, register_dataset
+from prismatic.vla.datasets.pipeline.tf_setup import tf
 from prismatic.vla.datasets.rlds.writer import write_rlds_dataset
 
 __all__ = ["DATASET_NAME", "DATASET_CONFIG", "from_env_action", "metaworld_transform", "step_features",

@@ -3,7 +3,7 @@
 Importing this module registers dataset ``metaworld_mt_lerobot`` (train with ``--dataset_modules
 prismatic.eval.metaworld.lerobot_dataset --vla.data_mix metaworld_mt_lerobot``), read from
 ``<data root>/metaworld_mt_lerobot`` with the same standardization transform, action encoding and mask as the RLDS
-``metaworld_mt``. Its features are what :func:`prismatic.vla.datasets.lerobot.convert.rlds_to_lerobot` makes of
+``metaworld_mt``. Its features are what :func:`prismatic.vla.datasets.convert_formats.rlds_to_lerobot` makes of
 ``metaworld_mt``, so a converted copy and a directly collected one read the same::
 
     observation.images.image        video (AV1 by default) or PNG image, [size, size, 3]; camera ``primary``

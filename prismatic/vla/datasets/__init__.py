@@ -1,4 +1,9 @@
-"""The VLA data pipeline: RLDS / Open X-Embodiment datasets read with tensorflow-datasets, fed to PyTorch.
+"""The VLA data pipeline: datasets in any storage format, one tf.data pipeline, fed to PyTorch.
+
+Layout: :mod:`.pipeline` (format-agnostic: the format interface, the common schema, statistics, transforms,
+mixtures, one :class:`~.pipeline.config.DataConfig`), one package per storage format behind that interface
+(:mod:`.rlds`, :mod:`.lerobot`), the dataset registry (:mod:`.oxe`), the PyTorch side (:mod:`.datasets`), and what
+connects formats (:mod:`.convert_formats`).
 
 Nothing is imported eagerly: ``import prismatic.vla.datasets.statistics_file`` (used by inference code) pulls in neither
 TensorFlow nor torch, and TensorFlow loads only when an RLDS pipeline is built. The names below resolve lazily.
@@ -21,8 +26,13 @@ _EXPORTS = {
     "select_statistics": "prismatic.vla.datasets.statistics_file",
     "center_crop": "prismatic.vla.image_ops",
     "rotate_180": "prismatic.vla.image_ops",
-    "make_dataset_from_rlds": "prismatic.vla.datasets.rlds.dataset",
-    "make_interleaved_dataset": "prismatic.vla.datasets.rlds.dataset",
+    "make_dataset_from_rlds": "prismatic.vla.datasets.pipeline.dataset",
+    "make_interleaved_dataset": "prismatic.vla.datasets.pipeline.dataset",
+    "DataConfig": "prismatic.vla.datasets.pipeline.config",
+    "EpisodeSource": "prismatic.vla.datasets.pipeline.formats",
+    "register_format": "prismatic.vla.datasets.pipeline.formats",
+    "rlds_to_lerobot": "prismatic.vla.datasets.convert_formats",
+    "lerobot_to_rlds": "prismatic.vla.datasets.convert_formats",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -34,8 +34,8 @@ from PIL import Image
 from torch.nn.utils.rnn import pad_sequence
 from torch.utils.data import IterableDataset
 
-from prismatic.util.jsonable import to_jsonable
 from prismatic.vla.action_tokenizer import ActionTokenizer
+from prismatic.vla.datasets.pipeline.config import DataConfig
 from prismatic.vla.datasets.stream_position import DataPosition, Redeal, plan_redeal
 from prismatic.vla.prompting import vla_prompt
 
@@ -43,10 +43,6 @@ _log = logging.getLogger(__name__)
 
 IGNORE_INDEX = -100
 STATE_VERSION = 1
-#: make_interleaved_dataset arguments that change the speed / memory of the stream but not its content
-SPEED_ONLY_KWARGS = frozenset(
-    {"traj_read_threads", "traj_transform_threads", "frame_transform_threads", "prefetch", "autotune", "ram_budget_gb"}
-)
 
 
 def _to_str(x: Any) -> str:
@@ -215,98 +211,73 @@ def _distributed_rank_and_size() -> tuple[int, int]:
 
 
 class RLDSDataset(IterableDataset):
-    """An ``IterableDataset`` over :func:`~prismatic.vla.datasets.rlds.dataset.make_interleaved_dataset`.
+    """An ``IterableDataset`` over :func:`~prismatic.vla.datasets.pipeline.dataset.make_interleaved_dataset`.
 
-    Yields ``batch_transform(sample)`` per frame (the raw numpy sample when ``batch_transform`` is None). Built
-    statistics are in :attr:`dataset_statistics` (save them with
-    :func:`prismatic.vla.datasets.statistics_file.save_dataset_statistics`); ``len()`` is the number of transitions
-    in the mixture. ``rank`` / ``world_size`` default to ``torch.distributed``'s; every rank reads a disjoint slice
-    of every dataset. See the module docstring for :meth:`state_dict` / :meth:`load_state_dict`.
+    The stream is one :class:`~prismatic.vla.datasets.pipeline.config.DataConfig`: pass it as ``data_mix``, or
+    (the release's signature) the mixture and its settings as arguments, ``resize_resolution`` ...
+    ``image_aug`` by position and the other fields by name. Yields ``batch_transform(sample)`` per frame (the raw
+    numpy sample when ``batch_transform`` is None). Built statistics are in :attr:`dataset_statistics` (save them
+    with :func:`prismatic.vla.datasets.statistics_file.save_dataset_statistics`); ``len()`` is the number of
+    transitions in the mixture. ``rank`` / ``world_size`` default to ``torch.distributed``'s; every rank reads a
+    disjoint slice of every dataset. See the module docstring for :meth:`state_dict` / :meth:`load_state_dict`.
 
     ``camera_views`` defaults to the primary camera only (all OpenVLA uses; the batch transform reads
     ``image_primary``). ``dataset_modules``: modules (dotted names or ``.py`` paths) to import first, so that
-    they can register the user's own datasets / mixtures. Extra keyword arguments go to
-    ``make_interleaved_dataset`` (thread counts, ``prefetch``, ``ram_budget_gb``, ``augment_kwargs``,
-    ``action_normalization_type``, ...); those that shape the stream are part of :meth:`state_dict`.
+    they can register the user's own datasets / mixtures.
     """
 
     def __init__(
         self,
         data_root_dir: str | os.PathLike,
-        data_mix: str | Sequence[tuple[str, float]],
+        data_mix: str | Sequence[tuple[str, float]] | DataConfig,
         batch_transform: Callable[[Mapping[str, Any]], Any] | None,
         resize_resolution: int | tuple[int, int] = (224, 224),
         shuffle_buffer_size: int = 100_000,
         train: bool = True,
         image_aug: bool = False,
-        seed: int = 7,
+        *,
         rank: int | None = None,
         world_size: int | None = None,
-        window_size: int = 1,
-        future_action_window_size: int = 0,
         dataset_statistics: Mapping[str, Any] | str | os.PathLike | None = None,
         statistics_cache_dir: str | os.PathLike | None = None,
         dataset_modules: Sequence[str] = (),
-        camera_views: Sequence[str] = ("primary",),
-        **pipeline_kwargs: Any,
+        **settings: Any,
     ) -> None:
         super().__init__()
-        import prismatic.vla.datasets.rlds.oxe  # noqa: F401  (registers the built-in datasets and mixtures)
-        from prismatic.vla.datasets.rlds.oxe.registry import import_dataset_module
+        import prismatic.vla.datasets.oxe  # noqa: F401  (registers the built-in datasets and mixtures)
+        from prismatic.vla.datasets.oxe.registry import import_dataset_module
 
         for module in dataset_modules:
             import_dataset_module(module)
+        if isinstance(data_mix, DataConfig):
+            if settings:
+                raise TypeError(f"pass the settings in the DataConfig, not beside it: {sorted(settings)}")
+            config = data_mix
+        else:  # the release's signature: its four settings by position or name, the others by name
+            config = DataConfig.from_kwargs(data_mix, resize_resolution=resize_resolution,
+                                            shuffle_buffer_size=shuffle_buffer_size, train=train, image_aug=image_aug,
+                                            **settings)
         if rank is None or world_size is None:
             d_rank, d_world = _distributed_rank_and_size()
             rank = d_rank if rank is None else rank
             world_size = d_world if world_size is None else world_size
         self.batch_transform = batch_transform
-        self.train = train
-        self._config: dict[str, Any] = {
-            "data_mix": data_mix if isinstance(data_mix, str) else [[str(n), float(w)] for n, w in data_mix],
-            "resize_resolution": (
-                [resize_resolution] * 2 if isinstance(resize_resolution, int) else list(resize_resolution)
-            ),
-            "shuffle_buffer_size": int(shuffle_buffer_size),
-            "train": bool(train),
-            "image_aug": bool(image_aug),
-            "seed": int(seed),
-            "rank": int(rank),
-            "world_size": int(world_size),
-            "window_size": int(window_size),
-            "future_action_window_size": int(future_action_window_size),
-            "camera_views": list(camera_views),
-            "pipeline": {k: to_jsonable(v, default=str) for k, v in sorted(pipeline_kwargs.items())
-                         if k not in SPEED_ONLY_KWARGS},
-        }
-        self._build_kwargs = dict(
-            mixture=data_mix,
-            data_dir=data_root_dir,
-            train=train,
-            image_size=tuple(self._config["resize_resolution"]),
-            image_aug=image_aug,
-            window_size=window_size,
-            future_action_window_size=future_action_window_size,
-            seed=seed,
-            shuffle_buffer_size=shuffle_buffer_size,
-            rank=rank,
-            world_size=world_size,
-            dataset_statistics=dataset_statistics,
-            statistics_cache_dir=statistics_cache_dir,
-            camera_views=tuple(camera_views),
-            **pipeline_kwargs,
-        )
-        from prismatic.vla.datasets.rlds.dataset import mixture_statistics
+        self.config = config
+        self.train = config.train
+        self.data_root_dir = data_root_dir
+        self.rank, self.world_size = int(rank), int(world_size)
+        #: what a saved position is valid for: the stream's settings, rank and world size
+        self._config: dict[str, Any] = {**config.stream_state(), "rank": self.rank, "world_size": self.world_size}
+        from prismatic.vla.datasets.pipeline.dataset import mixture_statistics
 
         # Statistics now (the trainer saves them before the first step); the tf.data pipeline is built on iteration.
         self.dataset_statistics, self.sample_weights = mixture_statistics(
-            data_mix,
+            config.data_mix,
             data_root_dir,
             dataset_statistics=dataset_statistics,
             statistics_cache_dir=statistics_cache_dir,
-            skip_unlabeled=pipeline_kwargs.get("skip_unlabeled", True),
+            skip_unlabeled=config.skip_unlabeled,
         )
-        self._build_kwargs["dataset_statistics"] = self.dataset_statistics
         self.dataset_length: int = sum(int(s["num_transitions"]) for s in self.dataset_statistics.values())
         self._samples_yielded = 0
         #: samples of each dataset handed out since the stream began (or was re-dealt), on this rank
@@ -314,9 +285,11 @@ class RLDSDataset(IterableDataset):
         self._redeal: Redeal | None = None
 
     def _build(self, skip_samples: int) -> Any:
-        from prismatic.vla.datasets.rlds.dataset import make_interleaved_dataset
+        from prismatic.vla.datasets.pipeline.dataset import make_interleaved_dataset
 
-        return make_interleaved_dataset(skip_samples=skip_samples, redeal=self._redeal, **self._build_kwargs)
+        return make_interleaved_dataset(self.config, self.data_root_dir, rank=self.rank, world_size=self.world_size,
+                                        skip_samples=skip_samples, redeal=self._redeal,
+                                        dataset_statistics=self.dataset_statistics)
 
     def __iter__(self) -> Iterator[Any]:
         if not self.train:
@@ -353,7 +326,7 @@ class RLDSDataset(IterableDataset):
         iteration builds the re-dealt stream (:mod:`~prismatic.vla.datasets.stream_position`)."""
         if not self.train:
             raise ValueError("only a training stream is re-dealt")
-        self._redeal = plan_redeal(position, self.sample_weights, self._config["rank"], self._config["world_size"])
+        self._redeal = plan_redeal(position, self.sample_weights, self.rank, self.world_size)
         self._samples_yielded = 0
         self._consumed = dict.fromkeys(self.sample_weights, 0)
 

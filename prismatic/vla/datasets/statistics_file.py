@@ -4,7 +4,7 @@ the default action normalization mask the pipeline writes into it.
 
 The normalization formulas that read these statistics are :mod:`prismatic.vla.normalization` (shared with the
 model's ``predict_action``); the tf.data pipeline applies the same formulas in the graph
-(:func:`prismatic.vla.datasets.rlds.statistics.normalize_tf`, tested against them). A missing ``mask`` means all
+(:func:`prismatic.vla.datasets.pipeline.statistics.normalize_tf`, tested against them). A missing ``mask`` means all
 True; the mask the pipeline *writes* is :func:`default_action_mask` unless a dataset config sets
 ``action_normalization_mask``.
 """

@@ -12,8 +12,9 @@ import tensorflow_datasets as tfds
 from prismatic.eval.metaworld.collect import collect, episode_counts, parse_task_episodes
 from prismatic.eval.metaworld.dataset import DATASET_CONFIG, DATASET_NAME, DATASET_VERSION, metaworld_transform
 from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS, from_env_action
+from prismatic.vla.datasets.pipeline import schema
 from prismatic.vla.datasets.rlds import reader
-from prismatic.vla.datasets.rlds.oxe.registry import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS
+from prismatic.vla.datasets.oxe.registry import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS
 
 TASKS = ["reach-v3", "button-press-topdown-v3"]
 COUNTS = {"reach-v3": 1, "button-press-topdown-v3": 3}  # a count per task, as --task-episodes gives
@@ -91,8 +92,8 @@ def test_registered_transform_gives_4d_actions_with_openvla_gripper(data_dir: Pa
     assert OXE_DATASET_CONFIGS[DATASET_NAME]["action_normalization_mask"] == [True, True, True, False]
     builder = reader.load_builder(DATASET_NAME, data_dir)
     raw = [np.stack([s["action"] for s in ep["steps"]]) for ep in tfds.as_numpy(builder.as_dataset(split="train"))]
-    standardized = reader.read_standardized_trajectories(
-        builder, "train", DATASET_NAME, DATASET_CONFIG, metaworld_transform, shuffle=False, seed=0
+    standardized = schema.read_standardized_trajectories(
+        reader.RLDSSource(builder), "train", DATASET_NAME, DATASET_CONFIG, metaworld_transform, shuffle=False, seed=0
     )
     for traj, raw_action in zip(standardized.as_numpy_iterator(), raw):
         action = traj["action"]

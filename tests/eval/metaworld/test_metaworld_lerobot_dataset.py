@@ -14,7 +14,7 @@ from prismatic.eval.metaworld import lerobot_dataset
 from prismatic.eval.metaworld.dataset import DATASET_NAME, write_dataset
 from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS
 from prismatic.eval.metaworld.experts import expert_episodes
-from prismatic.vla.datasets.rlds.oxe.registry import get_dataset_config
+from prismatic.vla.datasets.oxe.registry import get_dataset_config
 
 TASK = "button-press-topdown-v3"
 
@@ -29,14 +29,15 @@ def data_dir(tmp_path_factory) -> Path:
 
 
 def _standardized(name: str, data_dir: Path) -> list[dict]:
-    from prismatic.vla.datasets.rlds.dataset import _open_dataset
-    from prismatic.vla.datasets.rlds.oxe.registry import OXE_STANDARDIZATION_TRANSFORMS
+    from prismatic.vla.datasets.oxe.registry import OXE_STANDARDIZATION_TRANSFORMS
+    from prismatic.vla.datasets.pipeline.formats import open_source
+    from prismatic.vla.datasets.pipeline.schema import read_standardized_trajectories
 
     config = get_dataset_config(name)
-    source, rd, _ = _open_dataset(name, data_dir, config)
-    split = rd.select_split(source, True) if name != DATASET_NAME else "train"
-    ds = rd.read_standardized_trajectories(source, split, name, config, OXE_STANDARDIZATION_TRANSFORMS[name],
-                                           shuffle=False, seed=0)
+    source = open_source(name, data_dir, config)
+    split = source.select_split(True) if name != DATASET_NAME else "train"
+    ds = read_standardized_trajectories(source, split, name, config, OXE_STANDARDIZATION_TRANSFORMS[name],
+                                        shuffle=False, seed=0)
     return list(ds.as_numpy_iterator())
 
 

@@ -37,7 +37,7 @@ def _statistics_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def tiny_data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tiny_rlds")
     write_tiny_datasets(out, episodes=8, steps=10, size=64, seed=0)
-    import prismatic.vla.datasets.rlds.oxe  # noqa: F401  (the real registry: bridge_orig, fractal20220817_data)
+    import prismatic.vla.datasets.oxe  # noqa: F401  (the real registry: bridge_orig, fractal20220817_data)
 
     return out
 

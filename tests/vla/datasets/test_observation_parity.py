@@ -15,7 +15,7 @@ from prismatic.conf.models import ModelConfig
 from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
 from prismatic.serving.policy import Policy
 from prismatic.vla.datasets import RLDSBatchTransform, RLDSDataset
-from prismatic.vla.datasets.rlds.oxe.registry import register_dataset
+from prismatic.vla.datasets.oxe.registry import register_dataset
 from prismatic.vla.datasets.rlds.writer import write_rlds_dataset
 
 SIZE = 112  # the tiny model's input size, so the pipeline's resize keeps the stored frames

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from rlds_test_helpers import MIX_EPISODES, MIX_STEPS, register_mix
 
-from prismatic.vla.datasets.rlds.dataset import allocate_threads, make_interleaved_dataset
+from prismatic.vla.datasets.pipeline.dataset import allocate_threads, make_interleaved_dataset
 
 FAST = dict(
-    image_size=16, shuffle_buffer_size=64, traj_read_threads=1, traj_transform_threads=1, frame_transform_threads=2
+    resize_resolution=16, shuffle_buffer_size=64, traj_read_threads=1, traj_transform_threads=1, frame_transform_threads=2
 )
 MIX_AB = [("tiny_mix_a", 1.0), ("tiny_mix_b", 1.0)]
 
@@ -71,7 +71,8 @@ def test_whole_pipeline_on_the_tiny_datasets(tiny_data_dir: Path) -> None:
     mix = make_interleaved_dataset(
         [("bridge_orig", 1.0), ("fractal20220817_data", 2.0)],
         tiny_data_dir,
-        image_size=224,
+        resize_resolution=224,
+        camera_views=("primary", "secondary", "wrist"),
         image_aug=True,
         window_size=2,
         future_action_window_size=3,
@@ -107,7 +108,7 @@ def test_rotate_images_180_config(tmp_path: Path) -> None:
     episode = mix_episode("tiny_rot", 0)
     write_rlds_dataset([episode], tmp_path, "tiny_rot")
     register_mix("tiny_rot", rotate_images_180=True)
-    mix = make_interleaved_dataset("tiny_rot", tmp_path, **{**FAST, "image_size": 32, "shuffle_buffer_size": 1})
+    mix = make_interleaved_dataset("tiny_rot", tmp_path, **{**FAST, "resize_resolution": 32, "shuffle_buffer_size": 1})
     for s in _take(mix, 3):
         t = int(s["observation"]["timestep"][-1])
         raw = episode["steps"]["observation"]["image"][t]

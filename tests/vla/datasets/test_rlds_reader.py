@@ -8,16 +8,17 @@ import numpy as np
 import pytest
 from rlds_test_helpers import MIX_CONFIG, MIX_EPISODES, identity, mix_episode, register_mix
 
+from prismatic.vla.datasets.pipeline import schema
 from prismatic.vla.datasets.rlds import reader
-from prismatic.vla.datasets.rlds.tf_setup import tf
+from prismatic.vla.datasets.pipeline.tf_setup import tf
 
 
 def _first(name: str, data_dir: Path, config=None, transform=None) -> dict:
-    from prismatic.vla.datasets.rlds.oxe.registry import OXE_STANDARDIZATION_TRANSFORMS, get_dataset_config
+    from prismatic.vla.datasets.oxe.registry import OXE_STANDARDIZATION_TRANSFORMS, get_dataset_config
 
     builder = reader.load_builder(name, data_dir)
-    ds = reader.read_standardized_trajectories(
-        builder,
+    ds = schema.read_standardized_trajectories(
+        reader.RLDSSource(builder),
         "train",
         name,
         config or get_dataset_config(name),
@@ -101,7 +102,7 @@ def test_non_finite_action_is_reported_with_the_dataset(tmp_path: Path) -> None:
 
 
 def test_unknown_mixture_lists_the_known_ones(tiny_data_dir: Path) -> None:
-    from prismatic.vla.datasets.rlds.dataset import make_interleaved_dataset
+    from prismatic.vla.datasets.pipeline.dataset import make_interleaved_dataset
 
     with pytest.raises(ValueError, match=r"unknown data mixture 'brige'.*Known mixtures: \[.*'bridge'"):
         make_interleaved_dataset("brige", tiny_data_dir)

@@ -32,9 +32,10 @@ def _numpy_stats(x: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def test_statistics_of_a_tiny_dataset_equal_numpys(mix_data_dir: Path, tmp_path: Path) -> None:
-    from prismatic.vla.datasets.rlds import reader, statistics
+    from prismatic.vla.datasets.pipeline import statistics
+    from prismatic.vla.datasets.rlds import reader
 
-    builder = reader.load_builder("tiny_mix_a", mix_data_dir)
+    builder = reader.RLDSSource(reader.load_builder("tiny_mix_a", mix_data_dir))
     stats = statistics.get_dataset_statistics(builder, "tiny_mix_a", MIX_CONFIG, identity, cache_dir=tmp_path)
     episodes = [mix_episode("tiny_mix_a", e) for e in range(MIX_EPISODES)]
     actions = np.concatenate([ep["steps"]["action"] for ep in episodes])
@@ -50,10 +51,11 @@ def test_statistics_of_a_tiny_dataset_equal_numpys(mix_data_dir: Path, tmp_path:
 
 
 def test_statistics_are_cached_and_the_key_tracks_data_and_transform(mix_data_dir: Path, tmp_path: Path) -> None:
-    from prismatic.vla.datasets.rlds import reader, statistics
+    from prismatic.vla.datasets.pipeline import statistics
+    from prismatic.vla.datasets.rlds import reader
     from prismatic.vla.datasets.rlds.writer import write_rlds_dataset
 
-    builder = reader.load_builder("tiny_mix_a", mix_data_dir)
+    builder = reader.RLDSSource(reader.load_builder("tiny_mix_a", mix_data_dir))
     first = statistics.get_dataset_statistics(builder, "tiny_mix_a", MIX_CONFIG, identity, cache_dir=tmp_path)
     files = list(tmp_path.glob("tiny_mix_a--*.json"))
     assert len(files) == 1 and not list(tmp_path.glob(".*tmp"))
@@ -80,7 +82,7 @@ def test_statistics_are_cached_and_the_key_tracks_data_and_transform(mix_data_di
     # Other data under the same name and version -> another key.
     other_dir = tmp_path / "other_data"
     write_rlds_dataset([mix_episode("tiny_mix_a", e) for e in range(3)], other_dir, "tiny_mix_a")
-    other = reader.load_builder("tiny_mix_a", other_dir)
+    other = reader.RLDSSource(reader.load_builder("tiny_mix_a", other_dir))
     assert statistics.statistics_cache_key(other, MIX_CONFIG, identity, True) != key
 
 
@@ -113,7 +115,7 @@ def test_bounds_q99_formula_constant_dims_and_missing_mask() -> None:
 
 
 def test_tf_normalization_matches_numpy() -> None:
-    from prismatic.vla.datasets.rlds.statistics import normalize_tf
+    from prismatic.vla.datasets.pipeline.statistics import normalize_tf
 
     rng = np.random.default_rng(1)
     data = rng.normal(size=(300, 4)).astype(np.float32)
@@ -152,9 +154,10 @@ def test_save_merge_and_select_statistics(tmp_path: Path) -> None:
 
 
 def test_config_action_normalization_mask(mix_data_dir: Path, tmp_path: Path) -> None:
-    from prismatic.vla.datasets.rlds import reader, statistics
+    from prismatic.vla.datasets.pipeline import statistics
+    from prismatic.vla.datasets.rlds import reader
 
-    builder = reader.load_builder("tiny_mix_a", mix_data_dir)
+    builder = reader.RLDSSource(reader.load_builder("tiny_mix_a", mix_data_dir))
     config = {**MIX_CONFIG, "action_normalization_mask": [True, False, True]}
     stats = statistics.get_dataset_statistics(builder, "tiny_mix_a", config, identity, cache_dir=tmp_path)
     assert stats["action"]["mask"] == [True, False, True]

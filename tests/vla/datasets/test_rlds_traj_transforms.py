@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from prismatic.bench.data import rss_mib
-from prismatic.vla.datasets.rlds import obs_transforms, traj_transforms
-from prismatic.vla.datasets.rlds.tf_setup import tf
+from prismatic.vla.datasets.pipeline import obs_transforms, traj_transforms
+from prismatic.vla.datasets.pipeline.tf_setup import tf
 
 
 def _traj(actions: np.ndarray, lang: str = "pick it") -> dict:

@@ -46,7 +46,7 @@ def test_plan_redeal_splits_the_job_position_over_the_new_ranks() -> None:
 
 
 def test_the_tf_rule_draws_what_the_numpy_rule_draws() -> None:
-    from prismatic.vla.datasets.rlds.dataset import balanced_choice_dataset
+    from prismatic.vla.datasets.pipeline.dataset import balanced_choice_dataset
 
     p, credits = [0.2, 0.5, 0.3], [1.5, -2.0, 0.5]
     tf_draws = list(balanced_choice_dataset(p, credits).take(500).as_numpy_iterator())

@@ -6,10 +6,11 @@
 * :mod:`.reader`: episodes as raw trajectories in a ``tf.data`` stream, for the same pipeline as RLDS (a dataset
   whose registry config says ``format: lerobot`` joins mixtures with RLDS ones: same standardization, filters,
   statistics cache, augmentation, chunking, interleaving, sharding and resume);
-* :mod:`.statistics`: our statistics (SPEC §3) of a LeRobot dataset, cached like RLDS ones;
+* :mod:`.statistics`: what the pipeline's statistics need of a LeRobot dataset (its fingerprint, ``meta/stats.json``);
 * :mod:`.config`: :func:`register_lerobot_dataset`;
 * :mod:`.writer`: write episodes as a LeRobot v2.1 / v3.0 dataset (AV1 / h264 video or PNG images);
-* :mod:`.convert`: RLDS -> LeRobot and LeRobot -> RLDS.
+
+RLDS <-> LeRobot conversion is :mod:`prismatic.vla.datasets.convert_formats` (it needs both formats).
 
 Nothing heavy is imported until used (TensorFlow only by the reader's ``tf.data`` functions).
 """
@@ -33,8 +34,6 @@ _EXPORTS = {
     "load_source": "prismatic.vla.datasets.lerobot.reader",
     "read_episode": "prismatic.vla.datasets.lerobot.reader",
     "write_lerobot_dataset": "prismatic.vla.datasets.lerobot.writer",
-    "rlds_to_lerobot": "prismatic.vla.datasets.lerobot.convert",
-    "lerobot_to_rlds": "prismatic.vla.datasets.lerobot.convert",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -20,7 +20,7 @@ any N-D) convention, in TensorFlow, as RLDS transforms do. Example (a dataset mo
 ``--dataset_modules``)::
 
     from prismatic.vla.datasets.lerobot import register_lerobot_dataset
-    from prismatic.vla.datasets.rlds.oxe import register_mixture
+    from prismatic.vla.datasets.oxe import register_mixture
 
     register_lerobot_dataset("my_so100", repo_id="me/so100_pick", cameras={"primary": "observation.images.top",
                              "wrist": "observation.images.wrist"}, state=["observation.state"])
@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Mapping, Optional, Sequence
 
-from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, register_dataset
+from prismatic.vla.datasets.oxe.registry import ActionEncoding, StateEncoding, register_dataset
 
 FORMAT = "lerobot"
 

@@ -81,6 +81,33 @@ class LeRobotSource:
     def root(self) -> Path:
         return self.meta.root
 
+    # The pipeline's EpisodeSource interface (prismatic.vla.datasets.pipeline.formats).
+
+    def select_split(self, train: bool, rank: int = 0, world_size: int = 1) -> list[int]:
+        return select_split(self, train, rank, world_size)
+
+    def all_episodes(self) -> list[int]:
+        return list(range(len(self.meta.episodes)))
+
+    def num_episodes(self, split: Sequence[int]) -> int:
+        return len(split)
+
+    def read_raw_trajectories(self, split: Sequence[int], *, shuffle: bool, seed: int, num_parallel_reads: int = 1,
+                              decode_images: bool = True) -> Any:
+        return read_raw_trajectories(self, split, shuffle=shuffle, seed=seed, num_parallel_reads=num_parallel_reads,
+                                     decode_images=decode_images)
+
+    def fingerprint(self) -> dict[str, Any]:
+        from prismatic.vla.datasets.lerobot.statistics import data_fingerprint
+
+        return data_fingerprint(self)
+
+    def stored_statistics(self, name: str, config: Mapping[str, Any],
+                          transform: Optional[Callable[..., Any]]) -> Optional[dict[str, Any]]:
+        from prismatic.vla.datasets.lerobot.statistics import stored_statistics
+
+        return stored_statistics(self, name, config, transform)
+
 
 def resolve_root(name: str, data_dir: str | os.PathLike, config: Mapping[str, Any]) -> Path:
     """The dataset folder: ``lerobot_root`` (relative to ``data_dir`` unless absolute), else the local copy of
@@ -409,7 +436,7 @@ def read_raw_trajectories(
     decode_images: bool = True,
 ) -> Any:
     """Episodes of ``split`` as a ``tf.data.Dataset`` of raw trajectories (see the module docstring)."""
-    from prismatic.vla.datasets.rlds.tf_setup import graph_fn, tf
+    from prismatic.vla.datasets.pipeline.tf_setup import graph_fn, tf
 
     spec = _flat_spec(source)
     tf_dtype = {object: tf.string, np.float32: tf.float32, np.float64: tf.float64, np.int64: tf.int64,
@@ -442,29 +469,11 @@ def read_raw_trajectories(
     return ds.map(graph_fn(to_trajectory), num_parallel_calls=max(1, int(num_parallel_reads)), deterministic=True)
 
 
-def read_standardized_trajectories(
-    source: LeRobotSource,
-    split: Sequence[int],
-    name: str,
-    config: Mapping[str, Any],
-    transform: Optional[Callable[[Trajectory], Trajectory]],
-    *,
-    shuffle: bool,
-    seed: int,
-    skip_unlabeled: bool = True,
-    num_parallel_reads: int = 1,
-    num_parallel_calls: int = 1,
-    decode_images: bool = True,
-) -> Any:
-    """Trajectories in the common schema with the config's filters, exactly as the RLDS reader's
-    (:func:`prismatic.vla.datasets.rlds.reader.standardize_trajectories` does the shared part)."""
-    from prismatic.vla.datasets.rlds.reader import standardize_trajectories
-
-    ds = read_raw_trajectories(source, split, shuffle=shuffle, seed=seed, num_parallel_reads=num_parallel_reads,
-                               decode_images=decode_images)
-    return standardize_trajectories(ds, name, config, transform, skip_unlabeled=skip_unlabeled,
-                                    num_parallel_calls=num_parallel_calls)
-
-
 def num_episodes(source: LeRobotSource, split: Sequence[int]) -> int:
     return len(split)
+
+
+def open_source(name: str, data_dir: str | os.PathLike, config: Mapping[str, Any]) -> LeRobotSource:
+    """The ``lerobot`` format's opener (:func:`prismatic.vla.datasets.pipeline.formats.open_source`): ``name`` without
+    a version (LeRobot datasets have none)."""
+    return load_source(name.partition(":")[0], data_dir, config)

@@ -1,10 +1,9 @@
-"""Statistics of a LeRobot dataset: ours (SPEC §3, q01 / q99 with numpy), computed once and cached like RLDS ones.
+"""What the pipeline's statistics (:mod:`prismatic.vla.datasets.pipeline.statistics`) need of a LeRobot dataset.
 
-They are computed by :func:`prismatic.vla.datasets.rlds.statistics.compute_statistics` over every episode after
-the standardization transform and the config's filters (no frame is decoded for it), and cached in the same
-folder as the RLDS statistics under ``<dataset>--<key>.json``. The key hashes the data (``codebase_version``,
-``meta/info.json``'s bytes, the names and sizes of every file under ``meta/`` and ``data/``), the transform's code,
-the config, ``STATISTICS_VERSION`` and ``skip_unlabeled``.
+Our statistics (SPEC §3, q01 / q99 with numpy) are computed by the pipeline over every episode after the
+standardization transform and the config's filters (no frame is decoded for it) and cached like RLDS ones; the
+cache key hashes :func:`data_fingerprint` (``codebase_version``, ``meta/info.json``'s bytes, the names and sizes of
+every file under ``meta/`` and ``data/``) with the transform's code and the config.
 
 ``meta/stats.json`` is lerobot's: its quantiles (when it has any) come from histograms and it describes the
 features before our transform and filters, so it is never used unless the config asks for it with
@@ -16,21 +15,16 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
-import os
-from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional
 
 import numpy as np
 
 from prismatic.vla.datasets.lerobot.config import identity_transform
 from prismatic.vla.datasets.lerobot.meta import LeRobotFormatError
-from prismatic.vla.datasets.lerobot.reader import LeRobotSource, read_standardized_trajectories
-from prismatic.util.jsonable import write_json_atomic
 from prismatic.vla.datasets.statistics_file import default_action_mask
-from prismatic.vla.datasets.rlds import statistics as rlds_statistics
 
-_log = logging.getLogger(__name__)
+if TYPE_CHECKING:
+    from prismatic.vla.datasets.lerobot.reader import LeRobotSource
 
 
 def data_fingerprint(source: LeRobotSource) -> dict[str, Any]:
@@ -44,19 +38,6 @@ def data_fingerprint(source: LeRobotSource) -> dict[str, Any]:
     info = (root / "meta/info.json").read_bytes()
     return {"format": "lerobot", "version": source.meta.version, "info_sha256": hashlib.sha256(info).hexdigest(),
             "files": files}
-
-
-def statistics_cache_key(source: LeRobotSource, config: Mapping[str, Any], transform: Optional[Callable[..., Any]],
-                         skip_unlabeled: bool) -> str:
-    payload = {
-        "statistics_version": rlds_statistics.STATISTICS_VERSION,
-        "data": data_fingerprint(source),
-        "transform": rlds_statistics.transform_fingerprint(transform),
-        "config": config,
-        "skip_unlabeled": bool(skip_unlabeled),
-    }
-    blob = json.dumps(payload, sort_keys=True, default=lambda o: int(o) if isinstance(o, (int, np.integer)) else str(o))
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def meta_statistics(source: LeRobotSource, config: Mapping[str, Any]) -> dict[str, Any]:
@@ -92,42 +73,13 @@ def meta_statistics(source: LeRobotSource, config: Mapping[str, Any]) -> dict[st
     }
 
 
-def get_dataset_statistics(
-    source: LeRobotSource,
-    name: str,
-    config: Mapping[str, Any],
-    transform: Optional[Callable[..., Any]],
-    *,
-    skip_unlabeled: bool = True,
-    cache_dir: Optional[str | os.PathLike] = None,
-    num_parallel_reads: int = 1,
-    num_parallel_calls: int = 1,
-) -> dict[str, Any]:
-    """The cached statistics of one LeRobot dataset, computing (and caching) them on a miss."""
-    cache_dir = Path(cache_dir) if cache_dir is not None else rlds_statistics.default_cache_dir()
-    key = statistics_cache_key(source, config, transform, skip_unlabeled)
-    path = cache_dir / f"{name}--{key}.json"
-    if path.is_file():
-        try:
-            with open(path) as f:
-                cached = json.load(f)
-            cached.pop("cache_key", None)
-            return cached
-        except (OSError, json.JSONDecodeError) as e:
-            _log.warning("ignoring unreadable statistics cache %s: %s", path, e)
-    if config.get("use_meta_stats"):
-        if transform not in (None, identity_transform) or config.get("drop_first_transition") or config.get("filter_noops"):
-            raise ValueError(f"dataset {name!r}: use_meta_stats needs a dataset read as stored (no standardization "
-                             "transform, no drop_first_transition / filter_noops); drop it to compute statistics")
-        stats = meta_statistics(source, config)
-    else:
-        ds = read_standardized_trajectories(
-            source, list(range(len(source.meta.episodes))), name, config, transform, shuffle=False, seed=0,
-            skip_unlabeled=skip_unlabeled, num_parallel_reads=num_parallel_reads,
-            num_parallel_calls=num_parallel_calls, decode_images=False,
-        )
-        stats = rlds_statistics.compute_statistics(ds, name, config.get("action_normalization_mask"),
-                                                   config.get("action_encoding"), total=len(source.meta.episodes))
-    write_json_atomic(path, {**stats, "cache_key": key})
-    _log.info("wrote statistics of %s to %s", name, path)
-    return stats
+def stored_statistics(source: LeRobotSource, name: str, config: Mapping[str, Any],
+                      transform: Optional[Callable[..., Any]]) -> Optional[dict[str, Any]]:
+    """``meta/stats.json`` as our statistics when the config says ``use_meta_stats`` (and the dataset is read as
+    stored), else None: the pipeline computes them."""
+    if not config.get("use_meta_stats"):
+        return None
+    if transform not in (None, identity_transform) or config.get("drop_first_transition") or config.get("filter_noops"):
+        raise ValueError(f"dataset {name!r}: use_meta_stats needs a dataset read as stored (no standardization "
+                         "transform, no drop_first_transition / filter_noops); drop it to compute statistics")
+    return meta_statistics(source, config)

@@ -208,7 +208,7 @@ def registration_snippet(name: str, has_wrist: bool, has_state: bool, action_dim
     wrist = '"wrist_image"' if has_wrist else "None"
     state = '["state"]' if has_state else "[]"
     return (
-        "from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, register_dataset\n\n"
+        "from prismatic.vla.datasets.oxe.registry import ActionEncoding, StateEncoding, register_dataset\n\n"
         f"register_dataset(\n    {name!r},\n"
         f'    {{"image_obs_keys": {{"primary": "image", "secondary": None, "wrist": {wrist}}},\n'
         f'     "state_obs_keys": {state}, "state_encoding": StateEncoding.NONE,\n'

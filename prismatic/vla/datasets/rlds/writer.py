@@ -34,7 +34,7 @@ from tensorflow_datasets.core import utils as tfds_utils
 from tensorflow_datasets.core.utils import tqdm_utils
 
 from prismatic.util.progress import progress_bar
-from prismatic.vla.datasets.rlds.tf_setup import tf  # noqa: F401  (hides GPUs before tfds touches TensorFlow)
+from prismatic.vla.datasets.pipeline.tf_setup import tf  # noqa: F401  (hides GPUs before tfds touches TensorFlow)
 
 Episode = Mapping[str, Any]
 RLDS_STEP_FIELDS = ("is_first", "is_last", "is_terminal", "reward", "discount")

@@ -9,7 +9,7 @@ import numpy as np
 from lerobot_test_helpers import CAMERA, make_episodes, write_v21
 from PIL import Image
 
-from prismatic.vla.datasets.lerobot.convert import lerobot_to_rlds, registration_snippet, rlds_to_lerobot
+from prismatic.vla.datasets.convert_formats import lerobot_to_rlds, registration_snippet, rlds_to_lerobot
 from prismatic.vla.datasets.lerobot.meta import load_meta
 from prismatic.vla.datasets.rlds.reader import load_builder, read_raw_trajectories
 
@@ -77,6 +77,6 @@ def test_registration_snippet_runs(tmp_path: Path) -> None:
     code = registration_snippet("snippet_ds", root)
     assert "observation.images.top" in code and "'wrist': 'observation.images.wrist'" in code
     exec(compile(code, "<snippet>", "exec"), {})
-    from prismatic.vla.datasets.rlds.oxe.registry import get_dataset_config
+    from prismatic.vla.datasets.oxe.registry import get_dataset_config
 
     assert get_dataset_config("snippet_ds")["image_obs_keys"]["primary"] == "observation.images.top"

@@ -14,8 +14,8 @@ import pytest
 from lerobot_test_helpers import as_rlds_episodes, make_episodes, register_twins
 
 from prismatic.vla.datasets.datasets import RLDSDataset
-from prismatic.vla.datasets.rlds.dataset import make_interleaved_dataset
-from prismatic.vla.datasets.rlds.oxe.registry import register_mixture
+from prismatic.vla.datasets.pipeline.dataset import make_interleaved_dataset
+from prismatic.vla.datasets.oxe.registry import register_mixture
 
 LENGTHS = [6, 5, 7, 6, 4, 8, 5, 6]
 CAMERA_CONVERTED = "observation.images.image"
@@ -26,7 +26,7 @@ FAST = dict(traj_read_threads=2, traj_transform_threads=1, frame_transform_threa
 def twins(tmp_path_factory) -> Path:
     """``twin_rlds`` (RLDS) and ``twin_lerobot`` (its conversion: v3.0, lossless h264 with a keyframe every 3 frames,
     3 episodes per video file) holding the same episodes in the same order, under one data root."""
-    from prismatic.vla.datasets.lerobot.convert import rlds_to_lerobot
+    from prismatic.vla.datasets.convert_formats import rlds_to_lerobot
     from prismatic.vla.datasets.rlds.writer import write_rlds_dataset
 
     root = tmp_path_factory.mktemp("twins")
@@ -37,7 +37,7 @@ def twins(tmp_path_factory) -> Path:
 
 
 def _stream(name: str, root: Path, n: int, **kw) -> list[dict]:
-    mix = make_interleaved_dataset(name, root, image_size=32, shuffle_buffer_size=20, seed=3, image_aug=True,
+    mix = make_interleaved_dataset(name, root, resize_resolution=32, shuffle_buffer_size=20, seed=3, image_aug=True,
                                    statistics_cache_dir=root / "stats", **FAST, **kw)
     return mix.statistics[name], list(itertools.islice(mix.dataset.as_numpy_iterator(), n))
 
@@ -71,8 +71,8 @@ def test_same_episodes_same_stream_as_rlds(twins: Path) -> None:
 
 
 def test_statistics_are_ours_and_cached(twins: Path, monkeypatch) -> None:
-    from prismatic.vla.datasets.rlds import statistics as rlds_statistics
-    from prismatic.vla.datasets.rlds.dataset import mixture_statistics
+    from prismatic.vla.datasets.pipeline import statistics as rlds_statistics
+    from prismatic.vla.datasets.pipeline.dataset import mixture_statistics
 
     cache = twins / "stats_cached"
     stats, _ = mixture_statistics("twin_lerobot", twins, statistics_cache_dir=cache)
@@ -141,7 +141,7 @@ def test_a_mixture_with_rlds_through_rlds_dataset_resumes_exactly(twins: Path, t
 
 
 def test_ranks_read_disjoint_episodes(twins: Path) -> None:
-    from prismatic.vla.datasets.rlds.dataset import make_dataset_from_rlds
+    from prismatic.vla.datasets.pipeline.dataset import make_dataset_from_rlds
 
     from prismatic.vla.datasets.lerobot.meta import load_meta
 

@@ -18,7 +18,7 @@ from repo_scripts import free_port
 ROOT = Path(__file__).resolve().parents[4]
 MODULE = """
 from prismatic.vla.datasets.lerobot import identity_transform, register_lerobot_dataset
-from prismatic.vla.datasets.rlds.oxe import register_mixture
+from prismatic.vla.datasets.oxe import register_mixture
 register_lerobot_dataset("bridge_lerobot", root={root!r}, cameras={{"primary": "observation.images.image_0"}},
                          state=["observation.state"], transform=identity_transform, overwrite=True)
 register_mixture("bridge_rlds_and_lerobot", [("bridge_orig", 1.0), ("bridge_lerobot", 1.0)], overwrite=True)
@@ -44,7 +44,7 @@ def torchrun(data: Path, runs: Path, run_id: str, module: Path, *args: str) -> l
 
 @pytest.mark.slow
 def test_rlds_plus_lerobot_mixture_trains_on_two_ranks_and_resumes_exactly(tmp_path: Path) -> None:
-    from prismatic.vla.datasets.lerobot.convert import rlds_to_lerobot
+    from prismatic.vla.datasets.convert_formats import rlds_to_lerobot
     from prismatic.vla.datasets.rlds.tiny_datasets import write_tiny_datasets
 
     data = tmp_path / "data"

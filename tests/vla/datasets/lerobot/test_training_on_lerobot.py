@@ -22,13 +22,13 @@ def data_dir(tmp_path_factory) -> Path:
     from prismatic.eval.metaworld.dataset import DATASET_NAME, write_dataset
     from prismatic.eval.metaworld.experts import expert_episodes
     from prismatic.eval.metaworld.lerobot_dataset import DATASET_NAME as LEROBOT_NAME
-    from prismatic.vla.datasets.lerobot.convert import rlds_to_lerobot
+    from prismatic.vla.datasets.convert_formats import rlds_to_lerobot
 
     out = tmp_path_factory.mktemp("metaworld_twins")
     write_dataset(list(expert_episodes("button-press-topdown-v3", 3, seed=0, size=64)), out, size=64)
     rlds_to_lerobot(out, DATASET_NAME, out / LEROBOT_NAME, fps=80, video_codec=None)  # PNG: exact frames
     (out / "mix.py").write_text(
-        "from prismatic.vla.datasets.rlds.oxe import register_mixture\n"
+        "from prismatic.vla.datasets.oxe import register_mixture\n"
         "register_mixture('metaworld_both', [('metaworld_mt', 1.0), ('metaworld_mt_lerobot', 1.0)], overwrite=True)\n"
     )
     return out

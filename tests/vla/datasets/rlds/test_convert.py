@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from prismatic.vla.datasets.pipeline import schema
 from prismatic.vla.datasets.rlds import convert, reader
 
 
@@ -46,7 +47,7 @@ def test_convert_and_read_back(tmp_path: Path) -> None:
     lengths = sorted(len(list(ep["steps"])) for ep in ds)
     assert lengths == [4, 6]
     # Read through the pipeline with the printed (identity) registration.
-    from prismatic.vla.datasets.rlds.oxe.registry import ActionEncoding, StateEncoding, register_dataset
+    from prismatic.vla.datasets.oxe.registry import ActionEncoding, StateEncoding, register_dataset
 
     register_dataset(
         "my_robot",
@@ -56,8 +57,8 @@ def test_convert_and_read_back(tmp_path: Path) -> None:
         overwrite=True,
     )
     trajs = list(
-        reader.read_standardized_trajectories(
-            builder, "train", "my_robot", {"image_obs_keys": {"primary": "image"}}, lambda t: t, shuffle=False, seed=0
+        schema.read_standardized_trajectories(
+            reader.RLDSSource(builder), "train", "my_robot", {"image_obs_keys": {"primary": "image"}}, lambda t: t, shuffle=False, seed=0
         ).as_numpy_iterator()
     )
     got = sorted((t["action"] for t in trajs), key=len)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from prismatic.vla.datasets.rlds.oxe import OXE_DATASET_CONFIGS, OXE_NAMED_MIXTURES, get_mixture, sampling_weights
+from prismatic.vla.datasets.oxe import OXE_DATASET_CONFIGS, OXE_NAMED_MIXTURES, get_mixture, sampling_weights
 
 REQUIRED = [
     "bridge",

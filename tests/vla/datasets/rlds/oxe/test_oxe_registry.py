@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from prismatic.vla.datasets.rlds.oxe import registry
-from prismatic.vla.datasets.rlds.oxe.registry import (
+from prismatic.vla.datasets.oxe import registry
+from prismatic.vla.datasets.oxe.registry import (
     ActionEncoding,
     StateEncoding,
     get_dataset_config,
@@ -97,7 +97,7 @@ def test_unknown_dataset_names_the_registered_ones() -> None:
 def test_import_dataset_module_from_a_py_file(tmp_path: Path) -> None:
     module = tmp_path / "my_datasets.py"
     module.write_text(
-        "from prismatic.vla.datasets.rlds.oxe import ActionEncoding, StateEncoding, register_dataset\n"
+        "from prismatic.vla.datasets.oxe import ActionEncoding, StateEncoding, register_dataset\n"
         "register_dataset('file_robot', {'image_obs_keys': {'primary': 'rgb'}, 'state_obs_keys': [],\n"
         "                  'state_encoding': StateEncoding.NONE, 'action_encoding': ActionEncoding.EEF_POS},\n"
         "                 lambda traj: traj)\n"
@@ -109,7 +109,7 @@ def test_import_dataset_module_from_a_py_file(tmp_path: Path) -> None:
 
 def test_import_dataset_module_by_dotted_name(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     (tmp_path / "dotted_robot_datasets.py").write_text(
-        "from prismatic.vla.datasets.rlds.oxe import register_mixture\n"
+        "from prismatic.vla.datasets.oxe import register_mixture\n"
         "register_mixture('dotted_mix', [('kuka', 1.0)])\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))

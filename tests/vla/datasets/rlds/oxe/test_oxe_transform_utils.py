@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from prismatic.vla.datasets.rlds.oxe.transform_utils import (
+from prismatic.vla.datasets.oxe.transform_utils import (
     binarize_gripper_actions,
     clip_and_invert_gripper_actions,
     euler_to_quaternion,
@@ -18,7 +18,7 @@ from prismatic.vla.datasets.rlds.oxe.transform_utils import (
     rotation_matrix_to_euler,
     rotation_matrix_to_quaternion,
 )
-from prismatic.vla.datasets.rlds.tf_setup import tf
+from prismatic.vla.datasets.pipeline.tf_setup import tf
 
 
 def np_(x: tf.Tensor) -> np.ndarray:

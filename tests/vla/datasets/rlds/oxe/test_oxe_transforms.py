@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from prismatic.vla.datasets.rlds.oxe import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS, StateEncoding
-from prismatic.vla.datasets.rlds.oxe.configs import OXE_CONFIGS
-from prismatic.vla.datasets.rlds.tf_setup import tf
+from prismatic.vla.datasets.oxe import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS, StateEncoding
+from prismatic.vla.datasets.oxe.configs import OXE_CONFIGS
+from prismatic.vla.datasets.pipeline.tf_setup import tf
 
 T = 6
 INSTRUCTION = "put the carrot in the pot"
