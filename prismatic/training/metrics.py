@@ -159,8 +159,11 @@ class MetricsLogger:
         if use_wandb and os.environ.get("WANDB_MODE", "").lower() not in ("disabled", "off"):
             import wandb
 
-            self._wandb = wandb.init(project=project, entity=entity, name=run_id, id=run_id, dir=str(run_dir),
-                                     config=config, resume="allow")
+            # wandb's files go where $WANDB_DIR says (a user's, or a test's temporary folder), else into the run dir:
+            # an explicit dir= would override the variable, so it is passed only when the variable is not set
+            where = {} if os.environ.get("WANDB_DIR") else {"dir": str(run_dir)}
+            self._wandb = wandb.init(project=project, entity=entity, name=run_id, id=run_id, config=config,
+                                     resume="allow", **where)
 
     def truncate_after(self, step: int) -> None:
         """On resume, drop lines past the checkpoint's step (they were logged after the last save)."""

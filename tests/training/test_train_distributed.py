@@ -395,3 +395,37 @@ def test_the_weights_average_is_sharded_resumes_exactly_and_is_exported_on_two_r
     params = dict(model.named_parameters())
     for k in averaged:
         assert torch.equal(params[k[4:]], straight[k].bfloat16()), k
+
+
+@pytest.mark.slow
+def test_wandb_offline_run_holds_every_logged_key_from_rank_0_only(mix, tmp_path) -> None:
+    """wandb on, in its offline mode, under two ranks (every other test runs with --wandb false): one run is written
+    (rank 0's), in $WANDB_DIR; its history holds every key and value of metrics.jsonl, the per-dataset ones included,
+    step for step; its config is the run config (run_config.json)."""
+    from wandb_records import read_run
+
+    data, _ = mix
+    wandb_dir = tmp_path / "wandb_dir"
+    wandb_dir.mkdir()
+    ok(torchrun(data, tmp_path / "runs", "wandb-offline", "--vla.max_steps", "4", "--save_interval", "100",
+                "--wandb", "true", env={"WANDB_MODE": "offline", "WANDB_DIR": str(wandb_dir), "WANDB_SILENT": "true"}))
+    run_dir = tmp_path / "runs" / "wandb-offline"
+    offline = sorted(wandb_dir.glob("wandb/offline-run-*"))
+    assert len(offline) == 1, offline  # only rank 0 logs
+    assert not list(run_dir.glob("**/offline-run-*"))  # and where WANDB_DIR says, not in the run dir
+    (log,) = offline[0].glob("run-*.wandb")
+    run = read_run(log)
+    assert run["run_id"] == "wandb-offline"
+
+    rows = metrics(run_dir)
+    assert [r["step"] for r in rows] == [1, 2, 3, 4]
+    logged = {int(h["_step"]): {k: v for k, v in h.items() if not k.startswith("_")} for h in run["history"]}
+    assert sorted(logged) == [1, 2, 3, 4]
+    keys = {k for r in rows for k in r}
+    assert {k for k in keys if k.startswith(("bridge_orig/", "fractal20220817_data/"))}  # per-dataset metrics
+    assert keys <= {k for h in logged.values() for k in h}
+    for r in rows:
+        assert logged[r["step"]] == pytest.approx(r), r["step"]
+
+    config = {k: v for k, v in run["config"].items() if not k.startswith("_")}
+    assert config == json.loads((run_dir / "run_config.json").read_text())
