@@ -4,8 +4,8 @@ compiled decoding, each on the same held-out goals. This is the agreement that m
 (issue 14: success within 5 points of fp32), where token agreement on random weights only checks the plumbing.
 
 Command line: ``scripts/eval_inference_variants.py``. The variant names are those of the stage benchmark
-(:class:`prismatic.models.precision.PrecisionVariant`). Every variant loads the checkpoint afresh in fp32 and then casts, so no
-variant inherits another's rounding.
+(:class:`prismatic.models.precision.PrecisionVariant`). Every variant loads the checkpoint afresh in fp32 and then
+casts, so no variant inherits another's rounding.
 """
 
 from __future__ import annotations
