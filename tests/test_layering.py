@@ -12,13 +12,15 @@ PKG = Path(__file__).resolve().parents[1] / "prismatic"
 
 
 def _imports(path: Path) -> set[str]:
-    """Every module named by an import anywhere in ``path`` (function-level imports included)."""
+    """Every module named by an import anywhere in ``path`` (function-level imports included); ``from a.b import
+    c`` names both ``a.b`` and ``a.b.c`` (which may be a submodule)."""
     names: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             names.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
     return names
 
 
@@ -227,3 +229,27 @@ def test_library_runs_no_command_line_file_by_its_path() -> None:
     found = {str(p.relative_to(PKG.parent)): paths for p in PKG.rglob("*.py")
              if (paths := _script_paths(ast.parse(p.read_text())))}
     assert not found
+
+
+DATA_FORMATS = ("rlds", "lerobot")
+DATASETS = PKG / "vla" / "datasets"
+
+
+def _names_a_format(module: str, formats: tuple[str, ...]) -> bool:
+    return any(module == f"prismatic.vla.datasets.{f}" or module.startswith(f"prismatic.vla.datasets.{f}.")
+               for f in formats)
+
+
+def test_no_data_format_imports_another_format() -> None:
+    for fmt in DATA_FORMATS:
+        others = tuple(o for o in DATA_FORMATS if o != fmt)
+        for path in sorted((DATASETS / fmt).rglob("*.py")):
+            bad = sorted(m for m in _imports(path) if _names_a_format(m, others))
+            assert not bad, f"{path.relative_to(PKG)} imports {bad}: what needs two formats lives above them"
+
+
+def test_the_data_pipeline_imports_no_format() -> None:
+    """The format-agnostic pipeline reaches the formats only through ``pipeline/formats.py``'s table of openers."""
+    for path in sorted((DATASETS / "pipeline").rglob("*.py")):
+        bad = sorted(m for m in _imports(path) if _names_a_format(m, DATA_FORMATS))
+        assert not bad, f"{path.relative_to(PKG)} imports {bad}"

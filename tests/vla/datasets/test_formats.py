@@ -1,5 +1,5 @@
-"""The data package's layout: one format interface, formats that do not import each other, a third format that is
-one class, one DataConfig, and the release's import paths."""
+"""The data package's layout: one format interface (formats that do not import each other: tests/test_layering.py),
+a third format that is one class, one DataConfig, and the release's import paths."""
 
 from __future__ import annotations
 
@@ -17,35 +17,6 @@ from PIL import Image
 import prismatic.vla.datasets as datasets_pkg
 
 PACKAGE = Path(datasets_pkg.__file__).resolve().parent
-FORMATS = ("rlds", "lerobot")
-
-
-def _imports(path: Path) -> set[str]:
-    """Every module a file imports (top level and inside functions), absolute names."""
-    names: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Import):
-            names.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-            names.update(f"{node.module}.{a.name}" for a in node.names)
-    return names
-
-
-@pytest.mark.parametrize("fmt", FORMATS)
-def test_no_format_imports_another_format(fmt: str) -> None:
-    others = [f"prismatic.vla.datasets.{o}" for o in FORMATS if o != fmt]
-    for path in sorted((PACKAGE / fmt).rglob("*.py")):
-        bad = sorted(n for n in _imports(path) if any(n == o or n.startswith(o + ".") for o in others))
-        assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}: what needs two formats lives above them"
-
-
-def test_the_pipeline_imports_no_format() -> None:
-    for path in sorted((PACKAGE / "pipeline").rglob("*.py")):
-        bad = sorted(n for n in _imports(path)
-                     if any(n == f"prismatic.vla.datasets.{f}" or n.startswith(f"prismatic.vla.datasets.{f}.")
-                            for f in FORMATS))
-        assert not bad, f"pipeline/{path.name} imports {bad}: it reaches formats only through pipeline.formats"
 
 
 def test_each_shared_function_has_one_definition() -> None:

@@ -41,10 +41,6 @@ def identity_transform(traj: dict[str, Any]) -> dict[str, Any]:
     return traj
 
 
-def is_lerobot(config: Mapping[str, Any]) -> bool:
-    return str(config.get("format", "rlds")).lower() == FORMAT
-
-
 def lerobot_config(
     *,
     root: Optional[str] = None,
