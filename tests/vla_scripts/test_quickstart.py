@@ -209,3 +209,16 @@ def test_action_noise_is_recorded_with_the_demonstrations_and_must_match_to_reus
     (data / "collection.json").unlink()  # data from before the record: not known to be noisy
     with pytest.raises(SystemExit, match="not known to have --action-noise 0.3"):
         demonstrations.collect_demonstrations(data, ["reach-v3"], 1, seed=3, action_noise=0.3)
+
+
+def test_suite_mt10_is_metaworlds_ten_tasks_each_with_an_instruction_and_an_expert() -> None:
+    from prismatic.eval.metaworld import quickstart
+    from prismatic.eval.metaworld.env import TASK_INSTRUCTIONS, import_metaworld
+
+    args = quickstart.parse_args(["--suite", "mt10"])
+    assert args.tasks == quickstart.MT10_TASKS and len(set(args.tasks)) == 10
+    assert args.episode_counts["button-press-topdown-v3"] == 135 and args.episode_counts["reach-v3"] == 100
+    assert len({TASK_INSTRUCTIONS[t] for t in args.tasks}) == 10  # the instruction alone tells the task
+    assert set(args.tasks) <= set(import_metaworld().policies.ENV_POLICY_MAP)
+    assert quickstart.parse_args([]).tasks == quickstart.DEFAULT_TASKS  # the default stays the three tasks
+    assert quickstart.parse_args(["--suite", "mt10", "--tasks", "reach-v3"]).tasks == ["reach-v3"]

@@ -47,6 +47,11 @@ from prismatic.eval.metaworld.training import train_vla
 from prismatic.eval.metaworld.variants import EMA_DECAY, QUICKSTART_DEFAULT, QuickstartVariant
 
 DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
+#: Meta-World's MT10 (Yu et al. 2019): one policy, ten tasks, two pairs sharing a scene (drawer and window open /
+#: close), contact-rich peg insertion and pick-place; the instruction chooses the task.
+MT10_TASKS = ["reach-v3", "push-v3", "pick-place-v3", "door-open-v3", "drawer-open-v3", "drawer-close-v3",
+              "button-press-topdown-v3", "peg-insert-side-v3", "window-open-v3", "window-close-v3"]
+SUITES = {"mt3": DEFAULT_TASKS, "mt10": MT10_TASKS}
 UNNORM_KEY = "metaworld_mt"
 #: Demonstrations of a task per demonstration of the others (``--episodes-per-task``), so that each task gets about
 #: as many training transitions: button-press-topdown's expert episodes are about 65 steps against about 88 for
@@ -60,7 +65,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     (demonstrations per task) derived from them; ``--quick`` shrinks every stage to a plumbing check."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("quickstart_out"))
-    parser.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated Meta-World v3 tasks")
+    parser.add_argument("--suite", default="mt3", choices=sorted(SUITES),
+                        help="the task list: mt3 (the quick start's three tasks) or mt10 (Meta-World's MT10)")
+    parser.add_argument("--tasks", default=None, help="comma-separated Meta-World v3 tasks (instead of --suite)")
     parser.add_argument("--episodes-per-task", type=int, default=100,
                         help="expert demonstrations per task (button-press-topdown: 1.35x this, for as many "
                              "transitions as the others)")
@@ -125,7 +132,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.task_episodes = []
     from prismatic.eval.metaworld.collect import parse_task_episodes
 
-    args.tasks = [t for t in args.tasks.split(",") if t]
+    args.tasks = [t for t in args.tasks.split(",") if t] if args.tasks is not None else list(SUITES[args.suite])
     scaled = {task: round(TASK_EPISODE_SCALE.get(task, 1.0) * args.episodes_per_task) for task in args.tasks}
     try:
         args.episode_counts = parse_task_episodes(args.task_episodes, args.tasks, scaled)
