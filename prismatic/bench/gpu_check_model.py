@@ -95,7 +95,9 @@ def random_model(config: Any, stage: str, lora_rank: int, device: torch.device, 
 
     model = memory.staged_model(config, stage, lora_rank, torch.bfloat16)
     if shard:
-        model = FSDPStrategy("fsdp-full-shard", True, True, True).shard(model, device, 1)
+        # FSDP2 on the CPU too (a one-process CPU run would train the plain module): the check's CPU mode runs
+        # the GPU's code path
+        model = FSDPStrategy("fsdp-full-shard", True, True, True, fsdp_at_world_size_1=True).shard(model, device, 1)
     model.to_empty(device=device)
     reset_nonpersistent_buffers(model, device)
     fill_random(model)

@@ -2,8 +2,8 @@
 
 Each variant (training stage x mixed precision x activation checkpointing, and the trainer's fused AdamW against
 torch's default implementation) runs the real training step: the model from ``prismatic.models.materialize``, the
-stage from ``prismatic.training.stages``, FSDP2 from ``prismatic.training.fsdp`` (a world of one), AdamW with
-gradient clipping, on synthetic batches of the model's input shape. :func:`measure_variants` runs every variant in
+stage from ``prismatic.training.stages``, ``prismatic.training.fsdp``'s strategy (a world of one: FSDP2 on a GPU,
+the plain module on the CPU), AdamW with gradient clipping, on synthetic batches of the model's input shape. :func:`measure_variants` runs every variant in
 its own subprocess (``python -m prismatic.bench.train``) so that its peak memory (CUDA's max allocated, or the
 process's peak RSS on the CPU) is its own.
 """
@@ -42,8 +42,8 @@ def run_variant(model_id: str, batch_size: int, steps: int, warmup: int, variant
     config = vla_config(ModelConfig.named(model_id))
     model = apply_stage(build_vla(config), variant["stage"], LoRAConfig(rank=32))
     _, trainable = count_parameters(model)
-    model = FSDPStrategy("fsdp-full-shard", variant["mixed_precision"], True, variant["checkpointing"]).shard(
-        model.to(ctx.device), ctx.device, 1)
+    strategy = FSDPStrategy("fsdp-full-shard", variant["mixed_precision"], True, variant["checkpointing"])
+    model = strategy.shard(model.to(ctx.device), ctx.device, 1)  # on the CPU the plain module (training/fsdp.py)
     model.train()
     optimizer = build_optimizer(model, 1e-4, 0.0, fused=variant.get("fused_adamw", True))
     size, channels = config.image_sizes[0], 3 * config.num_backbones
@@ -60,7 +60,8 @@ def run_variant(model_id: str, batch_size: int, steps: int, warmup: int, variant
         if ctx.device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        loss = model(input_ids=ids, pixel_values=pixels, labels=labels).loss
+        with strategy.autocast(model, ctx.device):  # bf16 mixed precision on a plain module; FSDP2 casts itself
+            loss = model(input_ids=ids, pixel_values=pixels, labels=labels).loss
         loss.backward()
         torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], 1.0)
         optimizer.step()

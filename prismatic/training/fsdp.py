@@ -3,13 +3,21 @@
 ``full-shard`` frees gathered parameters after each unit's forward (ZeRO-3); ``shard-grad-op`` keeps them until
 the backward (ZeRO-2: more memory, fewer all-gathers). Mixed precision casts parameters to bf16 for compute and
 reduces gradients in fp32, as the paper trained.
+
+On the CPU, a world of one process has nothing to shard, so there the model stays a plain module: FSDP2 would make
+every parameter a DTensor and every optimizer and clipping op a DTensor dispatch, which on the tiny models' CPU
+steps is a large share of the time (``scripts/bench_train.py``). Mixed precision is then ``torch.autocast`` to bf16
+over the forward (:meth:`FSDPStrategy.autocast`), with the same fp32 master weights. The losses and weights are
+FSDP2's to float rounding (tests/training/test_fsdp.py); ``fsdp_at_world_size_1`` keeps FSDP2 there. A GPU keeps
+FSDP2 at any world size: its memory behaviour is the one measured (``scripts/gpu_check.sh``), and a 7B step hides
+the dispatch cost.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import warnings
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
@@ -31,13 +39,20 @@ class FSDPStrategy:
     mixed_precision: bool = True
     reduce_in_full_precision: bool = True
     activation_checkpointing: bool = True
+    #: wrap with FSDP2 even in a world of one process (the default there is the plain module; see the docstring)
+    fsdp_at_world_size_1: bool = False
 
     def __post_init__(self) -> None:
         if self.sharding not in SHARDING:
             raise ValueError(f"unknown train strategy {self.sharding!r}; choose one of {SHARDING}")
 
+    def uses_fsdp(self, world_size: int, device: torch.device) -> bool:
+        """Whether :meth:`shard` wraps the model with FSDP2 in a world of ``world_size`` processes on ``device``."""
+        return world_size > 1 or device.type != "cpu" or self.fsdp_at_world_size_1
+
     def shard(self, model: nn.Module, device: torch.device, world_size: int) -> nn.Module:
-        """Wrap ``model`` in place (it may be a peft model around the VLA) and return it."""
+        """Wrap ``model`` in place (it may be a peft model around the VLA) and return it; in a world of one CPU
+        process (unless ``fsdp_at_world_size_1``) it only sets activation checkpointing and stays a plain module."""
         if self.activation_checkpointing:
             vla = model.get_base_model() if hasattr(model, "get_base_model") else model
             vla.language_model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
@@ -48,6 +63,8 @@ class FSDPStrategy:
                 p.requires_grad for p in vla.language_model.get_input_embeddings().parameters()
             ):
                 model.enable_input_require_grads()  # checkpointed layers need a grad-requiring input (LoRA / frozen)
+        if not self.uses_fsdp(world_size, device):
+            return model
         mesh = init_device_mesh(device.type, (world_size,))
         mp = MixedPrecisionPolicy(
             param_dtype=torch.bfloat16 if self.mixed_precision else None,
@@ -78,6 +95,13 @@ class FSDPStrategy:
         warnings.filterwarnings("ignore", message=r"FSDP2-wrapped module .* returned a view tensor",
                                 category=UserWarning)
         return model
+
+    def autocast(self, model: nn.Module, device: torch.device) -> Any:
+        """The context of a forward: bf16 autocast for mixed precision on a plain (one-process) model, where no
+        FSDP2 policy casts the parameters; nothing otherwise."""
+        if self.mixed_precision and not isinstance(model, FSDPModule):
+            return torch.autocast(device.type, dtype=torch.bfloat16)
+        return nullcontext()
 
     @staticmethod
     @contextmanager

@@ -56,9 +56,12 @@ class TrainConfig:
     resume: bool = False
     #: tf.data threads for reading, trajectory and frame transforms (each; split across datasets by weight)
     data_threads: int = 8
-    #: torch intra-op threads on the CPU (default: half the cores, leaving the rest to tf.data: oversubscribed
-    #: OpenMP threads made CPU steps 10x slower here)
+    #: torch intra-op threads on the CPU (default: the cores this rank has, i.e. the machine's cores / the ranks on
+    #: it; scripts/bench_train.py --quickstart measured it against half of them)
     torch_threads: int | None = None
+    #: wrap the model with FSDP2 in a one-process CPU run too (by default it trains the plain module there, to the
+    #: same losses, faster: training/fsdp.py); for reproducing the sharded path on one process
+    single_process_fsdp: bool = False
     save_interval: int = 2500
     keep_last_checkpoints: int = 2
     export_at_end: bool = True
@@ -68,6 +71,13 @@ class TrainConfig:
     wandb: bool = True
     wandb_project: str = "openvla"
     wandb_entity: str | None = None
+
+
+def cpu_threads_per_rank() -> int:
+    """The cores this process may use divided by the ranks on this machine (torchrun's ``LOCAL_WORLD_SIZE``), so
+    that ranks never oversubscribe the cores (OpenMP threads fighting over a core made steps 10x slower)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
 
 
 def gradient_accumulation(vla: VLAConfig, world_size: int) -> int:
@@ -94,7 +104,8 @@ def optimizer_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, mic
             inputs = {k: batch[k].to(device, non_blocking=True) for k in ("input_ids", "attention_mask",
                                                                             "pixel_values", "labels", "actions",
                                                                             "proprio") if k in batch}
-            out = model(**inputs, num_items_in_batch=per_rank)
+            with strategy.autocast(model, device):
+                out = model(**inputs, num_items_in_batch=per_rank)
             out.loss.backward()
         if out.action_outputs is not None:  # a parallel head
             metrics.add_parallel(out.action_outputs, out.action_labels, batch["dataset_ids"], out.loss.detach() * per_rank)
@@ -164,7 +175,7 @@ def micro_batch_stream(dataset: RLDSDataset, vla: VLAConfig, processor: Any, met
 def train(cfg: TrainConfig) -> Path:
     ctx = distributed.init_distributed()
     if ctx.device.type == "cpu":
-        torch.set_num_threads(cfg.torch_threads or max(1, (os.cpu_count() or 2) // 2))
+        torch.set_num_threads(cfg.torch_threads or cpu_threads_per_rank())
     vla = cfg.vla
     run_id = cfg.run_id or f"{vla.vla_id}+{vla.stage}+x{cfg.seed}"
     run_dir = cfg.run_root_dir / run_id
@@ -185,7 +196,7 @@ def train(cfg: TrainConfig) -> Path:
     # === Start-up: the model's shards on every rank, the data stream of this rank ===
     torch.manual_seed(cfg.seed)
     strategy = FSDPStrategy(vla.train_strategy, vla.enable_mixed_precision_training, vla.reduce_in_full_precision,
-                            vla.enable_gradient_checkpointing)
+                            vla.enable_gradient_checkpointing, fsdp_at_world_size_1=cfg.single_process_fsdp)
     if vla.quantize_4bit:  # one GPU, not sharded: FSDP would turn the 4-bit weights into DTensors gathered every step
         model, processor = build_quantized_model(vla, cfg.pretrained_checkpoint, ctx.world_size, ctx.device)
     else:

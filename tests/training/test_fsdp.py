@@ -68,3 +68,37 @@ def test_bf16_mixed_precision_leaves_the_targets_the_state_and_the_token_count_i
                               "proprio": "torch.float32", "num_items_in_batch": "torch.float32"}, seen
     assert seen["actions_exact"] and seen["proprio_exact"] and seen["num_items"] == 259.0, seen
     assert seen["loss"] > 0
+
+
+def _twenty_steps(fsdp: bool) -> tuple[list[float], dict[str, torch.Tensor], torch.nn.Module]:
+    ctx = distributed.init_distributed()
+    torch.manual_seed(0)
+    vla = VLAConfig.named("tiny+mx-tiny-bridge")
+    strategy = FSDPStrategy(vla.train_strategy, False, True, False, fsdp_at_world_size_1=fsdp)
+    model, processor, _ = build_sharded_model(vla, None, None, lambda m: strategy.shard(m, ctx.device, 1), ctx.device,
+                                              True)
+    collate = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)
+    batch = collate(samples(model.action_tokenizer, processor))
+    metrics = ActionMetrics(["ds_a", "ds_b"], model.action_tokenizer, ctx.device)
+    batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
+    model.train()
+    optimizer = build_optimizer(model, 1e-3, 0.0)
+    losses = []
+    for _ in range(20):  # two micro-batches a step, as with accumulation 2
+        optimizer_step(model, optimizer, [batch, batch], metrics, strategy, ctx.device, 1.0, 1)
+        losses.append(metrics.reduce()["loss"])
+    return losses, get_model_state_dict(model, options=StateDictOptions(full_state_dict=True, cpu_offload=True)), model
+
+
+def test_one_cpu_process_trains_a_plain_module_with_fsdp2s_losses_and_weights() -> None:
+    from torch.distributed.fsdp import FSDPModule
+
+    plain_losses, plain, plain_model = _twenty_steps(fsdp=False)
+    fsdp_losses, sharded, fsdp_model = _twenty_steps(fsdp=True)
+    assert not isinstance(plain_model, FSDPModule) and isinstance(fsdp_model, FSDPModule)
+    assert not any(type(p).__name__ == "DTensor" for p in plain_model.parameters())
+    assert plain_losses[-1] < plain_losses[0] - 0.5  # it learns
+    assert max(abs(a - b) for a, b in zip(plain_losses, fsdp_losses)) < 1e-6, (plain_losses, fsdp_losses)
+    worst = max((plain[k] - sharded[k]).abs().max().item() for k in plain)
+    assert worst < 1e-6, worst
+    assert FSDPStrategy().uses_fsdp(1, torch.device("cuda")) and FSDPStrategy().uses_fsdp(2, torch.device("cpu"))

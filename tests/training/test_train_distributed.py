@@ -51,7 +51,8 @@ if os.environ.get("GATHER_AFTER_LOAD"):
         full = StateDictOptions(full_state_dict=True, cpu_offload=True)
         state = {"model": get_model_state_dict(model, options=full),
                  "optim": get_optimizer_state_dict(model, optimizer, options=full),
-                 **{k: {n: t.full_tensor() for n, t in v.items()} for k, v in (extra or {}).items()}}
+                 **{k: {n: t.full_tensor() if hasattr(t, 'full_tensor') else t.detach().cpu() for n, t in v.items()}
+                    for k, v in (extra or {}).items()}}  # one CPU process trains a plain module: no DTensors
         if dist.get_rank() == 0:
             torch.save(state, os.environ["GATHER_AFTER_LOAD"])
         return out
