@@ -28,6 +28,7 @@ HELP = {
     "scripts/eval_inference_variants.py": "--variants",
     "scripts/eval_libero.py": "--trials",
     "scripts/export_hf.py": "--checkpoint",
+    "scripts/libero_experts.py": "--seed-start",
     "scripts/make_tiny_rlds.py": "--size",
     "scripts/make_tiny_tokenizer.py": "--vocab-size",
     "scripts/merge_lora.py": "--base",
