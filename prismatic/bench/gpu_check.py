@@ -121,7 +121,11 @@ def main(argv: list[str] | None = None) -> None:
     import sys
 
     s = parse(argv)
-    signal.signal(signal.SIGTERM, _raise_interrupt)  # SIGINT already raises KeyboardInterrupt
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    # SIGINT (gpu_check.sh's time limit) must raise KeyboardInterrupt even where it was inherited ignored: a
+    # process started in the background by a non-interactive shell (nohup ... &, CI runners) ignores SIGINT,
+    # and Python then installs no handler, so the limit would pass unnoticed and the run hang on.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     if s.device == "cpu":
         torch.set_num_threads(1)
     report = Report(s, s.out / "gpu_check.json")

@@ -71,8 +71,7 @@ def test_an_interrupted_part_keeps_its_finished_rows_and_prints_a_partial_table(
             seen.append(line)
             if "bandwidth limit" in line:  # the inference part's first row: the part is now in its first path
                 break
-        time.sleep(3.0)  # into the latency loop, past the path's first-call set-up (a fresh CI venv once hung when
-        # the signal came 1 s after the row)
+        time.sleep(1.0)
         proc.send_signal(sig)
         rest, err = proc.communicate(timeout=120)
     finally:
