@@ -35,6 +35,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "or a LIBERO-PRO suite (--list-suites)")
     p.add_argument("--tasks", default="all", help="task indices, e.g. '0,3,5-7' (default: all)")
     p.add_argument("--trials", type=int, default=50, help="episodes per task; episode i starts from initial state i")
+    p.add_argument("--init-states", default=None, help="the stored initial states to run instead, e.g. '10-19' "
+                   "(a test split beside a validation split 0-9)")
+    p.add_argument("--camera-size", type=int, default=None, help="simulator camera resolution (default: the "
+                   "release's 256; a model trained on frames rendered at another size needs that size)")
     p.add_argument("--out", type=Path, default=None, help="output folder (resumes what it already holds)")
     p.add_argument("--center-crop", action=argparse.BooleanOptionalAction, default=None,
                    help="the centre crop for models trained with image augmentation (default: the policy's setting)")
@@ -107,7 +111,7 @@ def load_policy(args: argparse.Namespace) -> Any:
 
 def main(argv: list[str] | None = None) -> dict[str, Any] | None:
     args = parse_args(argv)
-    from prismatic.eval.libero.evaluate import evaluate_suite
+    from prismatic.eval.libero.evaluate import evaluate_suite, parse_tasks
     from prismatic.eval.libero.results import format_summary
     from prismatic.eval.libero.suites import LiberoSuite, suite_names
 
@@ -121,7 +125,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
     try:
         protocol = resolve_protocol(policy, args.suite, center_crop=args.center_crop,
                                     execute_steps=args.execute_steps, unnorm_key=args.unnorm_key,
-                                    gripper=args.gripper, max_steps=args.max_steps)
+                                    gripper=args.gripper, max_steps=args.max_steps,
+                                    **({} if args.camera_size is None else {"camera_size": args.camera_size}))
         print("protocol:", json.dumps(protocol.to_dict()), file=sys.stderr)
         run = None
         if args.wandb:
@@ -129,8 +134,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | None:
 
             run = wandb.init(project=args.wandb_project, entity=args.wandb_entity,
                              name=f"EVAL-{args.suite}-{args.out.name}", config=protocol.to_dict())
+        inits = None if args.init_states is None else parse_tasks(args.init_states, 10**6)
         summary = evaluate_suite(policy, protocol, args.out, tasks=args.tasks, trials=args.trials, video=args.video,
-                                 wandb_run=run, progress=not args.no_progress)
+                                 wandb_run=run, progress=not args.no_progress, init_states=inits)
         if run is not None:
             run.finish()
     finally:

@@ -142,3 +142,9 @@ register_vla("tiny+mx-metaworld-l1-k8-wrist", parent="tiny+mx-metaworld", action
 # parallel token head on the same chunks and cameras (`quickstart.py` with no head flags; it executes 4 of each).
 register_vla("tiny+mx-metaworld-tokens-parallel-k8-wrist", parent="tiny+mx-metaworld",
              action_head="tokens-parallel", action_chunk=8, execute_steps=4, camera_views=("primary", "wrist"))
+
+# The LIBERO-Object quick start (vla_scripts/libero_quickstart.py): the Meta-World default's model, head, chunks and
+# cameras on LIBERO's 7-D actions, trained on the scripted demonstrations (prismatic.eval.libero.collect); docs/results.md
+# holds its validation (initial states 0-9) and test (10-19) runs.
+register_vla("tiny+mx-libero-object", parent="tiny+mx-metaworld-tokens-parallel-k8-wrist",
+             data_mix="libero_object_scripted")

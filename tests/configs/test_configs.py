@@ -45,6 +45,7 @@ PROMISED = {
     "tiny+mx-metaworld": "tiny/metaworld.yaml",
     "tiny+mx-metaworld-l1-k8-wrist": "tiny/metaworld-l1-k8-wrist.yaml",
     "tiny+mx-metaworld-tokens-parallel-k8-wrist": "tiny/metaworld-tokens-parallel-k8-wrist.yaml",
+    "tiny+mx-libero-object": "tiny/libero-object.yaml",
 }
 
 

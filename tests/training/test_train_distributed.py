@@ -244,6 +244,7 @@ def check_resumed(run: Path, gathered: dict, log: str, source: Path, reference: 
     return {"loss_diff": diff.tolist(), "noise": noise.tolist(), "counts": counts}
 
 
+@pytest.mark.slow  # 90 s with its fixture; the default run keeps six-then-twelve on two ranks
 def test_one_rank_resumed_on_two_reshards_exactly_and_keeps_batch_schedule_and_mixture(one_rank, straight, mix
                                                                                           ) -> None:
     run, gathered, log = resume_on(one_rank, "one-to-two", 2, mix)

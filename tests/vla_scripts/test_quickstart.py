@@ -12,6 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow  # 77 s; the default run keeps the in-process quick starts below
 def test_quickstart_quick_through_the_server(tmp_path) -> None:
     out = tmp_path / "qs"
     cmd = [sys.executable, str(ROOT / "vla_scripts/quickstart.py"), "--out", str(out), "--quick", "--serve",

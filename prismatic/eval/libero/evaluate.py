@@ -2,13 +2,15 @@
 resumable, with per-episode records, a summary, optional MP4 rollouts and wandb logging.
 
 As the release: the global seed is 7 (Python, NumPy, and torch when loaded), each task gets one environment
-(built and seeded once), episode ``i`` of a task starts from its initial state ``i``. The output folder holds
+(built and seeded once, with the protocol's camera size), episode ``i`` of a task starts from its initial state
+``i`` (``init_states`` picks other ones: a validation / test split of the stored states). The output folder holds
 ``protocol.json`` (the resolved settings; a resume with other settings is refused), ``episodes.jsonl`` (one line
 per finished episode) and ``summary.json``; ``videos/`` with ``video=True``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -69,7 +71,10 @@ def _check_protocol(out_dir: Path, protocol: EvalProtocol) -> None:
     path = out_dir / PROTOCOL_FILE
     now = protocol.to_dict()
     if path.exists() and (out_dir / EPISODES_FILE).exists():
-        before = json.loads(path.read_text())
+        # a field added since that evaluation ran had its default then (camera_size: the release's 256)
+        defaults = {f.name: f.default for f in dataclasses.fields(EvalProtocol)
+                    if f.default is not dataclasses.MISSING}
+        before = {**defaults, **json.loads(path.read_text())}
         diff = {k: (before.get(k), v) for k, v in now.items() if before.get(k) != v}
         if diff:
             listed = "; ".join(f"{k}: was {a!r}, now {b!r}" for k, (a, b) in diff.items())
@@ -95,24 +100,34 @@ def evaluate_suite(
     video: bool = False,
     wandb_run: Any = None,
     progress: bool = True,
-    env_factory: Callable[..., Any] = make_env,
+    env_factory: Optional[Callable[..., Any]] = None,
     on_episode: Optional[Callable[[dict[str, Any], EpisodeResult], None]] = None,
+    init_states: Optional[Sequence[int]] = None,
 ) -> dict[str, Any]:
     """Run the episodes of ``tasks`` x ``trials`` not yet in ``out_dir/episodes.jsonl``, then summarize them all.
 
-    ``protocol`` comes from :func:`~prismatic.eval.libero.policy.resolve_protocol`. Returns the summary (also
-    written to ``summary.json``) with the protocol under ``"protocol"``."""
+    ``protocol`` comes from :func:`~prismatic.eval.libero.policy.resolve_protocol`. ``init_states``: the stored
+    initial states to run, instead of the first ``trials`` (e.g. ``range(10, 20)``, a test split beside a validation
+    split ``range(10)``). ``env_factory(task)``: the environments (default: :func:`make_env` at the protocol's camera
+    size). Returns the summary (also written to ``summary.json``) with the protocol under ``"protocol"``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     suite = LiberoSuite(protocol.suite)
     task_ids = parse_tasks(tasks, suite.n_tasks)
-    if trials < 1:
-        raise ValueError(f"trials must be >= 1, got {trials}")
+    if init_states is not None:
+        inits = list(dict.fromkeys(int(i) for i in init_states))
+        if not inits or min(inits) < 0:
+            raise ValueError(f"init_states must be non-empty indices >= 0, got {list(init_states)}")
+        trials = max(inits) + 1  # the check below: every task must hold that many stored states
+    else:
+        if trials < 1:
+            raise ValueError(f"trials must be >= 1, got {trials}")
+        inits = list(range(trials))
     _check_protocol(out, protocol)
     log = EpisodeLog(out / EPISODES_FILE)
     seed_everything(RELEASE_SEED)
-    todo = {t: [i for i in range(trials) if (t, i) not in log] for t in task_ids}
-    total, left = len(task_ids) * trials, sum(len(v) for v in todo.values())
+    todo = {t: [i for i in inits if (t, i) not in log] for t in task_ids}
+    total, left = len(task_ids) * len(inits), sum(len(v) for v in todo.values())
     bar = progress_bar(total=total, initial=total - left, desc=f"libero {protocol.suite}", unit="ep",
                        disable=not progress)
     try:
@@ -121,9 +136,10 @@ def evaluate_suite(
                 continue
             task = suite.task(task_id)
             if trials > task.n_init_states:
-                raise ValueError(f"task {task_id} of {suite.name} has {task.n_init_states} initial states; "
-                                 f"trials must be at most that, got {trials}")
-            env = env_factory(task)
+                asked = f"trials must be at most that, got {trials}" if init_states is None else \
+                    f"init_states must be below that, got {max(inits)}"
+                raise ValueError(f"task {task_id} of {suite.name} has {task.n_init_states} initial states; {asked}")
+            env = env_factory(task) if env_factory is not None else make_env(task, protocol.camera_size)
             try:
                 for init in pending:
                     result = run_episode(env, task, init, policy, protocol, record_video=video)
@@ -149,7 +165,8 @@ def evaluate_suite(
                 env.close()
     finally:
         bar.close()
-    chosen = [r for k, r in log.records.items() if k[0] in task_ids and k[1] < trials]
+    wanted = set(inits)
+    chosen = [r for k, r in log.records.items() if k[0] in task_ids and k[1] in wanted]
     summary = summarize(chosen)
     summary["protocol"] = protocol.to_dict()
     write_json_atomic(out / SUMMARY_FILE, summary)

@@ -404,13 +404,28 @@ class EpisodeResult:
 
 def run_expert_episode(env: Any, expert: PickPlaceExpert, seed: int, max_steps: int = MAX_STEPS["libero_object"],
                        settle_steps: int = SETTLE_STEPS,
-                       on_step: Optional[Callable[[dict[str, Any], np.ndarray], None]] = None) -> EpisodeResult:
-    """One episode from placement ``seed``: reset, ``settle_steps`` no-op steps (as the harness), then the
-    expert until the environment reports success or ``max_steps`` (the release's limit for LIBERO-Object).
-    ``on_step(obs, action)`` sees each observation the expert acted on and its action (for recording)."""
+                       on_step: Optional[Callable[[dict[str, Any], np.ndarray], None]] = None,
+                       init_state: Optional[np.ndarray] = None, action_noise: float = 0.0,
+                       rng: Optional[np.random.Generator] = None) -> EpisodeResult:
+    """One episode from placement ``seed`` (or, given ``init_state``, from that stored state, as the harness starts
+    an evaluation episode): reset, ``settle_steps`` no-op steps (as the harness), then the expert until the
+    environment reports success or ``max_steps`` (the release's limit for LIBERO-Object). ``on_step(obs, action)``
+    sees each observation the expert acted on and its action (for recording).
+
+    ``action_noise`` > 0 (DART, Laskey et al. 2017): the robot executes the expert's position command plus Gaussian
+    noise of that std (from ``rng``; clipped to [-1, 1]) while ``on_step`` sees the expert's own action, so the
+    recorded demonstrations show the expert correcting from states a little off its path."""
+    if action_noise < 0:
+        raise ValueError(f"action_noise is a standard deviation, >= 0; got {action_noise}")
+    if action_noise > 0 and rng is None:
+        raise ValueError("action_noise needs rng (a numpy Generator), so that the noise is reproducible")
     start = time.perf_counter()
     expert.reset()
-    obs = reset_placement(env, seed)
+    if init_state is None:
+        obs = reset_placement(env, seed)
+    else:
+        env.reset()
+        obs = env.set_init_state(init_state)
     for _ in range(settle_steps):
         obs, _, _, _ = env.step(list(SETTLE_ACTION))
     done, steps = False, 0
@@ -418,7 +433,11 @@ def run_expert_episode(env: Any, expert: PickPlaceExpert, seed: int, max_steps: 
         action = expert.act(obs)
         if on_step is not None:
             on_step(obs, action)
-        obs, _, done, _ = env.step(action.tolist())
+        executed = action
+        if action_noise > 0:
+            executed = action.copy()
+            executed[:3] = np.clip(executed[:3] + rng.normal(0.0, action_noise, 3), -1.0, 1.0)
+        obs, _, done, _ = env.step(executed.tolist())
         steps += 1
     success = bool(done) or bool(env.check_success())
     return EpisodeResult(success, steps, expert.attempts, expert.phase, time.perf_counter() - start)

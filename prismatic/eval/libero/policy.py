@@ -18,7 +18,7 @@ from typing import Any, Mapping, Optional, Protocol, Sequence
 import numpy as np
 
 from prismatic.eval.libero.preprocess import GRIPPER_OPEN_1, GRIPPER_RAW
-from prismatic.eval.libero.suites import base_suite, max_steps_for
+from prismatic.eval.libero.suites import CAMERA_SIZE, base_suite, max_steps_for
 from prismatic.vla.image_ops import DEFAULT_CROP_AREA
 
 #: the release's settle time and no-op action (arm still, gripper open in LIBERO's -1 = open convention)
@@ -113,7 +113,9 @@ class EvalProtocol:
     """Everything that decides an episode, resolved once per evaluation and saved with its results.
 
     ``harness_crops``: the harness applies the release's centre crop; ``policy_crops``: the policy does it itself
-    (then the harness does not crop again). ``execute_steps`` None: every action of each chunk (OFT's default)."""
+    (then the harness does not crop again). ``execute_steps`` None: every action of each chunk (OFT's default).
+    ``camera_size``: the simulator's square camera resolution, the release's 256 unless a model was trained on
+    frames rendered at another (the CPU-trained LIBERO-Object quick start: 128)."""
 
     suite: str
     unnorm_key: Optional[str]
@@ -127,6 +129,7 @@ class EvalProtocol:
     proprio: bool
     max_steps: int
     num_steps_wait: int = NUM_STEPS_WAIT
+    camera_size: int = CAMERA_SIZE
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -173,7 +176,7 @@ def _input_size(settings: Any) -> tuple[int, int]:
 def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = None,
                      execute_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
                      gripper: Optional[str] = None, max_steps: Optional[int] = None,
-                     num_steps_wait: int = NUM_STEPS_WAIT) -> EvalProtocol:
+                     num_steps_wait: int = NUM_STEPS_WAIT, camera_size: int = CAMERA_SIZE) -> EvalProtocol:
     """The evaluation's settings: each explicit argument wins; ``None`` asks the policy (its ``settings``, then
     what it reports), then falls back to the release's default (no crop, whole chunks, ``absolute_open_1``).
 
@@ -189,6 +192,9 @@ def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = N
     chunk = getattr(policy, "action_chunk", None)
     if steps is not None and (steps < 1 or (chunk is not None and steps > chunk)):
         raise ValueError(f"execute_steps must be between 1 and the policy's chunk ({chunk}), got {steps}")
+    if camera_size < 16:
+        raise ValueError(f"camera_size is the simulator's camera resolution in pixels (the release's {CAMERA_SIZE}), "
+                         f"got {camera_size}")
     grip = gripper if gripper is not None else setting(settings, "gripper", GRIPPER_OPEN_1)
     if grip not in (GRIPPER_OPEN_1, GRIPPER_RAW):
         raise ValueError(f"unknown gripper convention {grip!r}; use {GRIPPER_OPEN_1!r} or {GRIPPER_RAW!r}")
@@ -199,4 +205,5 @@ def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = N
                         execute_steps=None if steps is None else int(steps), gripper=grip,
                         image_size=_input_size(settings), wrist=bool(getattr(policy, "needs_wrist", False)),
                         proprio=bool(getattr(policy, "needs_proprio", False)),
-                        max_steps=max_steps_for(suite, max_steps), num_steps_wait=num_steps_wait)
+                        max_steps=max_steps_for(suite, max_steps), num_steps_wait=num_steps_wait,
+                        camera_size=int(camera_size))

@@ -174,3 +174,49 @@ def test_wandb_gets_the_success_rates(fake_env, tmp_path, spatial_task) -> None:
                    env_factory=lambda task: fake_env)
     assert run.logged == [{f"success_rate/{spatial_task.instruction}": 0.0, "success_rate/total": 0.0,
                            "num_episodes/total": 2}]
+
+
+def test_init_states_pick_a_split_and_the_camera_size_reaches_the_environment(fake_env, tmp_path, monkeypatch,
+                                                                               spatial_task) -> None:
+    """``init_states`` runs exactly those stored states (a test split 10-19 beside a validation split 0-9) and the
+    summary counts only them; the default environments are built at the protocol's camera size."""
+    import prismatic.eval.libero.evaluate as evaluate_module
+
+    built: list[int] = []
+    started: list[int] = []
+
+    class Tracking(type(fake_env)):
+        def set_init_state(self, state):
+            started.append(next(i for i, s in enumerate(spatial_task.init_states) if np.array_equal(s, state)))
+            return super().set_init_state(state)
+
+    def make_env(task, camera_size):
+        built.append(camera_size)
+        return Tracking()
+
+    monkeypatch.setattr(evaluate_module, "make_env", make_env)
+    policy = Recorder([OPEN], unnorm_keys=["k"])
+    protocol = resolve_protocol(policy, "libero_spatial", max_steps=1, camera_size=128)
+    assert protocol.camera_size == 128 and protocol.to_dict()["camera_size"] == 128
+    summary = evaluate_suite(policy, protocol, tmp_path, tasks="0", init_states=range(10, 13), progress=False)
+    assert built == [128] and started == [10, 11, 12]
+    assert summary["total"]["episodes"] == 3
+    summary = evaluate_suite(policy, protocol, tmp_path, tasks="0", init_states=[0, 10], progress=False)
+    assert started == [10, 11, 12, 0] and summary["total"]["episodes"] == 2  # 10 was already recorded
+    with pytest.raises(ValueError, match="has 50 initial states; init_states must be below that, got 50"):
+        evaluate_suite(policy, protocol, tmp_path, tasks="0", init_states=[50], progress=False)
+
+
+def test_an_evaluation_from_before_camera_size_resumes_at_the_release_s_256(fake_env, tmp_path) -> None:
+    policy = Recorder([OPEN], unnorm_keys=["k"])
+    protocol = resolve_protocol(policy, "libero_spatial", max_steps=1)
+    evaluate_suite(policy, protocol, tmp_path, tasks="0", trials=1, progress=False, env_factory=lambda t: fake_env)
+    saved = json.loads((tmp_path / "protocol.json").read_text())
+    del saved["camera_size"]  # as an older version wrote it
+    (tmp_path / "protocol.json").write_text(json.dumps(saved))
+    summary = evaluate_suite(policy, protocol, tmp_path, tasks="0", trials=2, progress=False,
+                             env_factory=lambda t: fake_env)
+    assert summary["total"]["episodes"] == 2
+    with pytest.raises(ValueError, match="camera_size: was 256, now 128"):
+        evaluate_suite(policy, resolve_protocol(policy, "libero_spatial", max_steps=1, camera_size=128), tmp_path,
+                       tasks="0", trials=2, progress=False, env_factory=lambda t: fake_env)
