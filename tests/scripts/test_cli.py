@@ -29,12 +29,14 @@ HELP = {
     "scripts/eval_libero.py": "--trials",
     "scripts/export_hf.py": "--checkpoint",
     "scripts/libero_experts.py": "--seed-start",
+    "scripts/collect_libero.py": "--episodes-per-task",
     "scripts/make_tiny_rlds.py": "--size",
     "scripts/make_tiny_tokenizer.py": "--vocab-size",
     "scripts/merge_lora.py": "--base",
     "scripts/run_metaworld_experiments.py": "--phase",
     "vla_scripts/deploy.py": "--openvla_path",
     "vla_scripts/quickstart.py": "--policy-url",
+    "vla_scripts/libero_quickstart.py": "--split",
 }
 
 

@@ -44,7 +44,7 @@ EPISODE_METADATA_FEATURES: dict[str, Any] = {"task_index": np.int32, "placement_
 
 
 def step_features(size: int) -> dict[str, Any]:
-    """The tfds feature spec of one step (see the module docstring)."""
+    """The tfds feature spec of one step (see the module docstring; the writer adds RLDS's step fields)."""
     return {
         "observation": {
             "image": tfds.features.Image(shape=(size, size, 3), encoding_format="jpeg"),
@@ -54,12 +54,7 @@ def step_features(size: int) -> dict[str, Any]:
         },
         "action": tfds.features.Tensor(shape=(ACTION_DIM,), dtype=np.float32),
         "language_instruction": tfds.features.Text(),
-        "reward": np.float32,
-        "discount": np.float32,
-        "is_first": np.bool_,
-        "is_last": np.bool_,
-        "is_terminal": np.bool_,
-    }
+    }  # the writer adds RLDS's reward, discount, is_first, is_last and is_terminal
 
 
 def write_dataset(episodes: Iterable[dict[str, Any]], data_dir: str | os.PathLike, *, size: int,

@@ -82,16 +82,16 @@ def collect_once(data_dir: Path, tasks: list[int], args: argparse.Namespace) -> 
               "action_noise": args.action_noise}
     record = data_dir / COLLECTION_FILE
     if record.is_file():
-        done = json.loads(record.read_text())
-        if {k: done.get(k) for k in wanted} == wanted:
+        done = json.loads(record.read_text()).get("settings")
+        if done == wanted:
             print(f"[1/4] reusing the demonstrations in {data_dir}")
             return None
-        raise ValueError(f"{data_dir} holds demonstrations collected with other settings "
-                         f"({ {k: done.get(k) for k in wanted} }, now {wanted}); use another --out")
+        raise ValueError(f"{data_dir} holds demonstrations collected with other settings ({done}, now {wanted}); "
+                         f"use another --out")
     print(f"[1/4] collecting {args.episodes_per_task} expert demonstrations per task ({len(tasks)} tasks)")
     stats = collect(data_dir, args.episodes_per_task, tasks=tasks, size=args.size, seed=args.seed,
                     workers=args.workers, action_noise=args.action_noise, overwrite=True)
-    write_json_atomic(record, {**wanted, **stats})  # last: only a finished collection is reused
+    write_json_atomic(record, {"settings": wanted, "collection": stats})  # last: only a finished one is reused
     return stats["minutes"]
 
 
@@ -199,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     vla = evaluate_parallel(run_dir / "hf", eval_dir, tasks, inits, args.size, args.workers, args.max_steps)
     eval_minutes = (time.perf_counter() - t0) / 60
-    print(f"[4/4] the scripted expert and a random policy on the same initial states")
+    print("[4/4] the scripted expert and a random policy on the same initial states")
     t0 = time.perf_counter()
     base = run_baselines(out / "baselines" / args.split, SUITE, tasks, inits, args.workers)
     baseline_minutes = (time.perf_counter() - t0) / 60

@@ -1,0 +1,38 @@
+"""The LIBERO quick start end to end in the simulator (``--quick``: two tasks, two demonstrations each, 3
+training steps, one initial state of 20 steps), and its resume: a second call reuses every stage."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.slow
+def test_the_libero_quickstart_runs_every_stage_and_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "lq"
+    cmd = [sys.executable, str(ROOT / "vla_scripts/libero_quickstart.py"), "--out", str(out), "--quick"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    results = json.loads((out / "results_validation.json").read_text())
+    assert results["tasks"] == [0, 1] and results["init_states"] == [0]
+    assert results["vla"]["total"]["episodes"] == 2 and results["expert"]["total"]["episodes"] == 2
+    assert results["expert"]["total"]["successes"] == 2  # the scripted expert on stored initial state 0
+    protocol = results["vla"]["protocol"]
+    assert (protocol["camera_size"], protocol["execute_steps"], protocol["wrist"], protocol["max_steps"]) == (
+        128, 4, True, 20)
+    assert protocol["unnorm_key"] == "libero_object_scripted"
+    assert "mean over tasks" in proc.stdout and "scripted expert" in proc.stdout
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "reusing the demonstrations" in again.stdout and "reusing the trained VLA" in again.stdout
+    second = json.loads((out / "results_validation.json").read_text())
+    assert second["minutes"]["collect"] is None and second["minutes"]["train"] is None
+    assert second["vla"]["tasks"] == results["vla"]["tasks"]
+    refused = subprocess.run([*cmd, "--seed", "1"], capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "collected with other settings" in refused.stderr
