@@ -28,7 +28,6 @@ import json
 import multiprocessing as mp
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -38,8 +37,6 @@ VLA_TYPE = "tiny+mx-libero-object"
 RUN_ID = "libero-object"  # configs/tiny/libero-object.yaml's
 DATASET_MODULE = "prismatic.eval.libero.dataset"
 SPLITS = {"validation": tuple(range(0, 10)), "test": tuple(range(10, 20))}
-#: checkpoints every this many training steps, so that an interrupted run resumes near where it stopped
-SAVE_INTERVAL = 250
 COLLECTION_FILE = "collection.json"
 
 
@@ -103,7 +100,9 @@ def train_once(data_dir: Path, run_root: Path, args: argparse.Namespace) -> tupl
         print(f"[2/4] reusing the trained VLA in {run_dir / 'hf'}")
         return run_dir, None
     resume = (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir())
-    cmd = [sys.executable, "-m", "prismatic.eval.metaworld.training", "--vla.type", VLA_TYPE,
+    from prismatic.eval.metaworld.training import SAVE_INTERVAL, TRAINER_COMMAND
+
+    cmd = [*TRAINER_COMMAND, "--vla.type", VLA_TYPE,
            "--data_root_dir", str(data_dir), "--run_root_dir", str(run_root), "--run_id", run_dir.name,
            "--dataset_modules", f"[{DATASET_MODULE}]", "--wandb", "false", "--data_threads", "2",
            "--save_interval", str(SAVE_INTERVAL), "--export_dtype", "fp32"]
