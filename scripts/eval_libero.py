@@ -92,8 +92,7 @@ def load_policy(args: argparse.Namespace) -> Any:
         return EvalPolicyAdapter(RemotePolicy(args.policy_url, api_key=args.api_key, max_concurrency=1))
     import torch
 
-    from prismatic.eval.policies import InProcessPolicy
-    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.eval.libero.policy import load_in_process_policy
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -101,12 +100,10 @@ def load_policy(args: argparse.Namespace) -> Any:
     dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}.get(args.dtype)
     if dtype is None:
         dtype = torch.bfloat16 if str(device).startswith("cuda") else torch.float32
-    model, processor = load_checkpoint(args.checkpoint, dtype=dtype, device=device)
-    # The harness applies the release's crop itself, pixel for pixel: decide it here from the flag or the
-    # checkpoint's settings, and let the in-process Policy crop nothing.
-    if args.center_crop is None:
-        args.center_crop = bool(getattr(getattr(model, "policy_settings", None), "center_crop", False))
-    return EvalPolicyAdapter(InProcessPolicy(model.eval(), processor, center_crop=False))
+    policy, crops = load_in_process_policy(args.checkpoint, dtype=dtype, device=device)
+    if args.center_crop is None:  # the flag wins over the checkpoint's settings
+        args.center_crop = crops
+    return policy
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any] | None:

@@ -36,3 +36,19 @@ def test_the_libero_quickstart_runs_every_stage_and_resumes(tmp_path: Path) -> N
     assert second["vla"]["tasks"] == results["vla"]["tasks"]
     refused = subprocess.run([*cmd, "--seed", "1"], capture_output=True, text=True, timeout=600)
     assert refused.returncode != 0 and "collected with other settings" in refused.stderr
+
+
+def test_a_collection_record_of_either_layout_is_reused_and_another_refused(tmp_path: Path) -> None:
+    """The settings of ``collection.json`` as written now ({"settings", "collection"}) and as the first version
+    wrote it (settings beside the per-task statistics): the same demonstrations are reused, others refused."""
+    from prismatic.eval.libero.quickstart import COLLECTION_FILE, collect_once, parse_args
+
+    args = parse_args(["--out", str(tmp_path)])
+    settings = {"tasks": list(range(10)), "episodes_per_task": 20, "size": 128, "seed": 0, "action_noise": 0.0}
+    stats = {"tasks": {str(t): {"episodes": 20} for t in range(10)}, "minutes": 34.0, "workers": 2,
+             **{k: v for k, v in settings.items() if k != "tasks"}}
+    for record in ({"settings": settings, "collection": stats}, stats):
+        (tmp_path / COLLECTION_FILE).write_text(json.dumps(record))
+        assert collect_once(tmp_path, list(range(10)), args) is None  # reused: nothing collected
+        with pytest.raises(ValueError, match="collected with other settings"):
+            collect_once(tmp_path, list(range(10)), parse_args(["--out", str(tmp_path), "--seed", "1"]))

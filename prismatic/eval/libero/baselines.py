@@ -24,12 +24,9 @@ BASELINES = ("expert", "random")
 
 def random_episode(env: Any, init_state: np.ndarray, rng: np.random.Generator, max_steps: int) -> tuple[bool, int]:
     """One episode of uniformly random actions from a stored state: ``(success, steps)``."""
-    from prismatic.eval.libero.policy import NOOP_ACTION, NUM_STEPS_WAIT
+    from prismatic.eval.libero.experts import start_from_state
 
-    env.reset()
-    env.set_init_state(init_state)
-    for _ in range(NUM_STEPS_WAIT):
-        env.step(list(NOOP_ACTION))
+    start_from_state(env, init_state)
     for step in range(1, max_steps + 1):
         action = np.concatenate([rng.uniform(-1.0, 1.0, 6), [rng.choice([-1.0, 1.0])]])
         _, _, done, _ = env.step(action.tolist())

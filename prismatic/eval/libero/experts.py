@@ -24,6 +24,7 @@ from typing import Any, Callable, Mapping, Optional
 
 import numpy as np
 
+from prismatic.eval.libero.policy import NOOP_ACTION, NUM_STEPS_WAIT
 from prismatic.eval.libero.suites import MAX_STEPS, LiberoTask, _benchmark_module, make_env
 
 #: LIBERO's gripper commands
@@ -366,8 +367,22 @@ class PickPlaceExpert:
 # --- episodes ----------------------------------------------------------------------------------------------
 
 #: the harness's settle time: no-op steps after a reset before the policy acts (objects drop onto the floor)
-SETTLE_STEPS = 10
-SETTLE_ACTION = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, GRIPPER_OPEN)
+SETTLE_STEPS = NUM_STEPS_WAIT
+SETTLE_ACTION = NOOP_ACTION  # still, gripper open
+
+
+def settle(env: Any, obs: dict[str, Any], settle_steps: int = SETTLE_STEPS) -> dict[str, Any]:
+    """``settle_steps`` no-op steps after a reset (``obs``: the reset's observation); the observation after them."""
+    for _ in range(settle_steps):
+        obs, _, _, _ = env.step(list(SETTLE_ACTION))
+    return obs
+
+
+def start_from_state(env: Any, init_state: np.ndarray, settle_steps: int = SETTLE_STEPS) -> dict[str, Any]:
+    """An episode's start as the harness makes it: reset, load the stored ``init_state``, ``settle_steps`` no-op
+    steps; returns the observation after them."""
+    env.reset()
+    return settle(env, env.set_init_state(init_state), settle_steps)
 
 
 def make_expert_env(task: LiberoTask, camera_size: int = 0) -> Any:
@@ -422,12 +437,9 @@ def run_expert_episode(env: Any, expert: PickPlaceExpert, seed: int, max_steps: 
     start = time.perf_counter()
     expert.reset()
     if init_state is None:
-        obs = reset_placement(env, seed)
+        obs = settle(env, reset_placement(env, seed), settle_steps)
     else:
-        env.reset()
-        obs = env.set_init_state(init_state)
-    for _ in range(settle_steps):
-        obs, _, _, _ = env.step(list(SETTLE_ACTION))
+        obs = start_from_state(env, init_state, settle_steps)
     done, steps = False, 0
     while steps < max_steps and not done:
         action = expert.act(obs)

@@ -108,6 +108,18 @@ class EvalPolicyAdapter:
             close()
 
 
+def load_in_process_policy(checkpoint: Any, dtype: Any = None, device: Any = "cpu") -> tuple[EvalPolicyAdapter, bool]:
+    """A checkpoint (directory or hub id) as the harness's policy, in this process, and whether its settings ask
+    for the release's centre crop. The harness applies that crop itself, pixel for pixel, so the in-process Policy
+    crops nothing (``scripts/eval_libero.py`` and the LIBERO quick start both load this way)."""
+    from prismatic.eval.policies import InProcessPolicy
+    from prismatic.models.checkpoint import load_checkpoint
+
+    model, processor = load_checkpoint(checkpoint, dtype=dtype, device=device)
+    crop = bool(getattr(getattr(model, "policy_settings", None), "center_crop", False))
+    return EvalPolicyAdapter(InProcessPolicy(model.eval(), processor, center_crop=False)), crop
+
+
 @dataclass(frozen=True)
 class EvalProtocol:
     """Everything that decides an episode, resolved once per evaluation and saved with its results.

@@ -69,6 +69,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def recorded_settings(record: dict[str, Any]) -> dict[str, Any] | None:
+    """The collection settings a ``collection.json`` holds; one written before the settings had their own key
+    (2026-12-24, its statistics beside them) gives the same settings from those keys."""
+    if "settings" in record:
+        return record["settings"]
+    keys = ("episodes_per_task", "size", "seed", "action_noise")
+    if isinstance(record.get("tasks"), dict) and all(k in record for k in keys):
+        return {"tasks": sorted(int(t) for t in record["tasks"]), **{k: record[k] for k in keys}}
+    return None
+
+
 def collect_once(data_dir: Path, tasks: list[int], args: argparse.Namespace) -> float | None:
     """Collect the demonstrations unless ``data_dir`` holds a finished collection with the same settings; returns
     the minutes it took (None: reused)."""
@@ -79,7 +90,7 @@ def collect_once(data_dir: Path, tasks: list[int], args: argparse.Namespace) -> 
               "action_noise": args.action_noise}
     record = data_dir / COLLECTION_FILE
     if record.is_file():
-        done = json.loads(record.read_text()).get("settings")
+        done = recorded_settings(json.loads(record.read_text()))
         if done == wanted:
             print(f"[1/4] reusing the demonstrations in {data_dir}")
             return None
@@ -123,14 +134,9 @@ def _evaluate_tasks(job: tuple[str, str, list[int], tuple[int, ...], int, int | 
 
     torch.set_num_threads(1)
     from prismatic.eval.libero.evaluate import evaluate_suite
-    from prismatic.eval.libero.policy import EvalPolicyAdapter, resolve_protocol
-    from prismatic.eval.policies import InProcessPolicy
-    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.eval.libero.policy import load_in_process_policy, resolve_protocol
 
-    model, processor = load_checkpoint(checkpoint, device="cpu")
-    # as scripts/eval_libero.py: the harness crops (when the checkpoint's settings ask), the Policy does not
-    crop = bool(getattr(getattr(model, "policy_settings", None), "center_crop", False))
-    policy = EvalPolicyAdapter(InProcessPolicy(model.eval(), processor, center_crop=False))
+    policy, crop = load_in_process_policy(checkpoint)
     protocol = resolve_protocol(policy, SUITE, center_crop=crop, max_steps=max_steps, camera_size=camera_size)
     evaluate_suite(policy, protocol, out_dir, tasks=tasks, init_states=inits, progress=False)
 

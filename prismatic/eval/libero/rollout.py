@@ -17,6 +17,12 @@ Where the two reference evaluations differ, each model family gets its own:
 - Errors: both references count an episode whose simulator raised as a failure; here a simulator error does the
   same and is recorded with the episode, while a policy error (a server gone away) stops the evaluation instead
   of scoring zeros.
+
+Speed: the cameras are rendered only on the steps whose frames are read (the last no-op step's and each step
+before a query; every step when recording video). On a CPU the two frames are most of a step (about 85 of 95 ms
+at 128 px), and a policy executing 4 actions per query reads one step's frames in four. Rendering reads the
+simulation and never changes it, and each frame that is read is rendered at the moment it would have been, so the
+policy's inputs, actions and episodes are bit for bit those of rendering every step (a slow test checks it).
 """
 
 from __future__ import annotations
@@ -59,15 +65,57 @@ def _check_action(action: Any) -> np.ndarray:
     return chunk
 
 
+class CameraGate:
+    """Renders the camera observations of a LIBERO environment only while :attr:`render` is true; otherwise each
+    camera's observation keeps its last frame (never read). LIBERO's hard reset rebuilds the observations, so
+    :meth:`install` goes after every ``reset()``. An environment without robosuite's observables (a stand-in in
+    the tests, a remote simulator) is left as it is."""
+
+    def __init__(self, env: Any) -> None:
+        self.render = True
+        self._env = env
+        self._last: dict[str, Any] = {}
+
+    @staticmethod
+    def _robosuite_env(env: Any) -> Any:
+        for _ in range(4):  # LIBERO's wrapper -> robosuite's environment (and the tests' wrappers around them)
+            if hasattr(env, "_observables") and hasattr(env, "modify_observable"):
+                return env
+            env = getattr(env, "env", None)
+        return None
+
+    def install(self) -> None:
+        inner = self._robosuite_env(self._env)
+        if inner is None:
+            return
+        self.render, self._last = True, {}  # a new episode: nothing of the last one's frames is kept
+        for name, observable in inner._observables.items():
+            if observable.modality == "image":
+                inner.modify_observable(name, "sensor", self._gated(name, observable._sensor))
+
+    def _gated(self, name: str, sensor: Any) -> Any:
+        def gated(obs_cache: dict[str, Any]) -> Any:
+            if self.render or name not in self._last:
+                self._last[name] = sensor(obs_cache)
+            return self._last[name]
+
+        gated.__modality__ = sensor.__modality__  # robosuite's @sensor marker, which the observable reads
+        return gated
+
+
 def run_episode(env: Any, task: LiberoTask, init_state: int, policy: LiberoPolicy, protocol: EvalProtocol,
-                record_video: bool = False) -> EpisodeResult:
-    """Run episode ``init_state`` of ``task`` in ``env`` (built by :func:`~prismatic.eval.libero.suites.make_env`)."""
+                record_video: bool = False, render_unread_frames: bool = False) -> EpisodeResult:
+    """Run episode ``init_state`` of ``task`` in ``env`` (built by :func:`~prismatic.eval.libero.suites.make_env`);
+    ``render_unread_frames``: render the cameras on every step, as the release does (same episode, slower)."""
     if not 0 <= init_state < task.n_init_states:
         raise ValueError(f"task {task.index} of {task.suite} has initial states 0..{task.n_init_states - 1}, "
                          f"got {init_state}")
     start = time.perf_counter()
     sim = prep = pol = 0.0
     env.reset()
+    gate = CameraGate(env)
+    if not (record_video or render_unread_frames):
+        gate.install()
     obs = env.set_init_state(task.init_states[init_state])
     buffer = ChunkBuffer(protocol.execute_steps)
     frames: list[np.ndarray] = []
@@ -94,6 +142,10 @@ def run_episode(env: Any, task: LiberoTask, init_state: int, policy: LiberoPolic
                 buffer.push(_check_action(answer))
                 queries += 1
             action = postprocess_action(buffer.pop(), protocol.gripper).tolist()
+        # the frames this step returns are read only by a next query (the first after the last no-op step)
+        last = t + 1 == protocol.max_steps + protocol.num_steps_wait
+        gate.render = not last and (t + 1 == protocol.num_steps_wait
+                                    or (t >= protocol.num_steps_wait and buffer.needs_query))
         t0 = time.perf_counter()
         try:
             obs, _, done, _ = env.step(action)

@@ -220,3 +220,130 @@ def test_an_evaluation_from_before_camera_size_resumes_at_the_release_s_256(fake
     with pytest.raises(ValueError, match="camera_size: was 256, now 128"):
         evaluate_suite(policy, resolve_protocol(policy, "libero_spatial", max_steps=1, camera_size=128), tmp_path,
                        tasks="0", trials=2, progress=False, env_factory=lambda t: fake_env)
+
+
+class CountingRobosuite:
+    """What the camera gate touches of robosuite's environment: ``_observables`` (image observables and a state
+    one) whose sensors are called once a step, and ``modify_observable``; each camera frame is filled with the
+    number of the step it was rendered at, and every render is counted."""
+
+    class Observable:
+        def __init__(self, name: str, modality: str, sensor: Any) -> None:
+            self.name, self.modality, self._sensor = name, modality, sensor
+
+    def __init__(self) -> None:
+        self.t, self.rendered = 0, []
+        self.build()
+
+    def build(self) -> None:  # as LIBERO's hard reset: new observables, new sensors
+        def camera(name: str) -> Any:
+            def render(obs_cache: dict) -> np.ndarray:
+                self.rendered.append((name, self.t))
+                return np.full((256, 256, 3), self.t, dtype=np.uint8)
+
+            render.__modality__ = "image"
+            return render
+
+        state = lambda obs_cache: np.array([0.1, -0.2, 1.0])  # noqa: E731
+        state.__modality__ = "robot0_proprio"
+        self._observables = {"agentview_image": self.Observable("agentview_image", "image", camera("agentview")),
+                             "robot0_eye_in_hand_image": self.Observable("robot0_eye_in_hand_image", "image",
+                                                                         camera("wrist")),
+                             "robot0_eef_pos": self.Observable("robot0_eef_pos", "robot0_proprio", state)}
+
+    def modify_observable(self, name: str, attribute: str, modifier: Any) -> None:
+        assert attribute == "sensor"
+        self._observables[name]._sensor = modifier
+
+    def observe(self) -> dict:
+        return {name: o._sensor({}) for name, o in self._observables.items()}
+
+
+class GatedFakeEnv:
+    """LIBERO's wrapper around :class:`CountingRobosuite`: ``reset`` rebuilds, ``step`` advances one step."""
+
+    def __init__(self) -> None:
+        self.env = CountingRobosuite()
+
+    def reset(self) -> dict:
+        self.env.t = 0
+        self.env.build()
+        return self.env.observe()
+
+    def set_init_state(self, state: np.ndarray) -> dict:
+        return self.env.observe()
+
+    def step(self, action: list[float]) -> tuple:
+        self.env.t += 1
+        return self.env.observe(), 0.0, False, {}
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_cameras_render_only_the_frames_the_policy_reads(spatial_task) -> None:
+    """4 actions per query over 12 policy steps: queries at steps 10, 14 and 18 read the frames rendered at steps
+    10, 14 and 18 (returned by the step before, as always); with the gate those are the only renders after the
+    initial state's, and the policy gets the same frames as when every step renders."""
+    chunk = np.tile(OPEN, (8, 1))
+    got = {}
+    for every_step in (True, False):
+        env, policy = GatedFakeEnv(), Recorder([chunk], unnorm_keys=["k"], wrist=True, chunk=8)
+        protocol = resolve_protocol(policy, "libero_spatial", max_steps=12, execute_steps=4)
+        result = run_episode(env, spatial_task, 0, policy, protocol, render_unread_frames=every_step)
+        assert (result.steps, result.queries) == (12, 3)
+        got[every_step] = ([c["image"] for c in policy.calls], [c["wrist"] for c in policy.calls], env.env.rendered)
+    for images in (got[True][0], got[False][0], got[True][1], got[False][1]):
+        assert [int(np.median(i)) for i in images] == [10, 14, 18]  # the step each frame was rendered at
+    for a, b in zip(got[True][0] + got[True][1], got[False][0] + got[False][1]):
+        np.testing.assert_array_equal(a, b)
+    assert {t for _, t in got[True][2]} == set(range(23))  # reset, initial state, 22 steps: every one renders
+    assert sorted({t for _, t in got[False][2]}) == [0, 10, 14, 18]  # the reset's and initial state's, then reads
+    assert len(got[False][2]) == 2 * 5 and len(got[True][2]) == 2 * 24
+
+
+@pytest.mark.slow
+def test_skipping_unread_frames_leaves_the_real_episode_bit_for_bit(spatial_task) -> None:
+    """On the simulator, with a policy whose actions follow its frames: the same frames, states and actions
+    whether the cameras render every step or only before queries (each run in a fresh environment, seeded as the
+    harness seeds it: an episode's objects also depend on the environment's random state)."""
+    from prismatic.eval.libero.suites import make_env
+
+
+    class FrameDriven(Recorder):
+        def act(self, image, instruction, **kwargs):
+            super().act(image, instruction, **kwargs)
+            level = float(image.astype(np.float64).mean()) / 255.0  # the next actions depend on the pixels
+            return np.array([[0.3 * np.sin(7 * level + k), 0.2 * np.cos(5 * level + k), 0.1, 0, 0, 0, -1.0]
+                             for k in range(8)])
+
+    class Recording:  # the actions sent; the gate finds robosuite's environment through ``env``
+        def __init__(self, env):
+            self.env, self.actions = env, []
+
+        def reset(self):
+            return self.env.reset()
+
+        def set_init_state(self, state):
+            return self.env.set_init_state(state)
+
+        def step(self, action):
+            self.actions.append(list(action))
+            return self.env.step(action)
+
+    runs = []
+    for every_step in (True, False):
+        real_env = make_env(spatial_task)
+        env, policy = Recording(real_env), FrameDriven([OPEN], unnorm_keys=["k"], wrist=True, proprio=True, chunk=8)
+        protocol = resolve_protocol(policy, "libero_spatial", max_steps=24, execute_steps=4)
+        try:
+            result = run_episode(env, spatial_task, 0, policy, protocol, render_unread_frames=every_step)
+        finally:
+            real_env.close()
+        runs.append((result.steps, policy.calls, env.actions))
+    (steps_a, calls_a, actions_a), (steps_b, calls_b, actions_b) = runs
+    assert steps_a == steps_b == 24 and len(calls_a) == len(calls_b) == 6
+    for a, b in zip(calls_a, calls_b):
+        for key in ("image", "wrist", "proprio"):
+            np.testing.assert_array_equal(a[key], b[key])
+    assert actions_a == actions_b
