@@ -1,6 +1,6 @@
 # The LIBERO-Object quick start's training run (vla_scripts/libero_quickstart.py step 2): the tiny fused VLA with
 # the parallel token head on 8-step chunks and both cameras (the Meta-World default's recipe) on the scripted
-# LIBERO-Object demonstrations, LIBERO's 7-D actions; 2,500 steps of 32 with a cosine learning-rate decay.
+# LIBERO-Object demonstrations, LIBERO's 7-D actions; 3,500 steps of 32 with a cosine learning-rate decay.
 # The harness executes 4 actions of each chunk (the checkpoint's policy settings say so).
 #   python scripts/collect_libero.py --out libero_out/data    (or run the quick start once)
 #   python vla_scripts/train.py --config_path configs/tiny/libero-object.yaml

@@ -147,4 +147,4 @@ register_vla("tiny+mx-metaworld-tokens-parallel-k8-wrist", parent="tiny+mx-metaw
 # cameras on LIBERO's 7-D actions, trained on the scripted demonstrations (prismatic.eval.libero.collect); docs/results.md
 # holds its validation (initial states 0-9) and test (10-19) runs.
 register_vla("tiny+mx-libero-object", parent="tiny+mx-metaworld-tokens-parallel-k8-wrist",
-             data_mix="libero_object_scripted")
+             data_mix="libero_object_scripted", max_steps=3500)
