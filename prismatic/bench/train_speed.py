@@ -25,13 +25,16 @@ from typing import Any
 RECIPE = "tiny+mx-metaworld-tokens-parallel-k8-wrist"
 ACTION_DIM = 4  # Meta-World: xyz + gripper
 
-#: (name, FSDP2 in a world of one, torch threads as a share of the cores, bf16 autocast)
+#: (name, FSDP2 in a world of one, torch threads as a share of the cores, bf16 autocast, its attention in fp32)
 VARIANTS = [
     {"name": "before: FSDP2 at world size 1, half the cores", "fsdp": True, "threads": "half", "bf16": False},
     {"name": "FSDP2, all cores", "fsdp": True, "threads": "all", "bf16": False},
     {"name": "plain module, half the cores", "fsdp": False, "threads": "half", "bf16": False},
-    {"name": "now: plain module, all cores", "fsdp": False, "threads": "all", "bf16": False},
-    {"name": "plain module, all cores, bf16 autocast", "fsdp": False, "threads": "all", "bf16": True},
+    {"name": "plain module, all cores (fp32)", "fsdp": False, "threads": "all", "bf16": False},
+    {"name": "plain module, all cores, bf16 autocast, bf16 attention", "fsdp": False, "threads": "all", "bf16": True,
+     "attention_fp32": False},
+    {"name": "plain module, all cores, bf16 autocast, fp32 attention", "fsdp": False, "threads": "all", "bf16": True,
+     "attention_fp32": True},
 ]
 
 
@@ -102,7 +105,8 @@ def run_variant(variant: dict[str, Any], steps: int, warmup: int, batch_size: in
     vla = dataclasses.replace(VLAConfig.named(RECIPE), action_dim=ACTION_DIM, per_device_batch_size=batch_size,
                               enable_mixed_precision_training=variant["bf16"])
     torch.manual_seed(0)
-    strategy = FSDPStrategy(vla.train_strategy, variant["bf16"], True, False, fsdp_at_world_size_1=variant["fsdp"])
+    strategy = FSDPStrategy(vla.train_strategy, variant["bf16"], True, False, fsdp_at_world_size_1=variant["fsdp"],
+                            cpu_attention_fp32=variant.get("attention_fp32", True))
     model, processor, _ = build_sharded_model(vla, None, None, lambda m: strategy.shard(m, ctx.device, 1), ctx.device,
                                               True)
     placeholder = processor.tokenizer.pad_token_id if vla.action_head in PARALLEL_HEADS else None
@@ -134,16 +138,27 @@ def run_variant(variant: dict[str, Any], steps: int, warmup: int, batch_size: in
             "mfu": step_flops / step_s / peak, "losses": losses}
 
 
-def measure(steps: int = 20, warmup: int = 3, batch_size: int = 32) -> list[dict[str, Any]]:
-    """Every variant in a fresh subprocess (``python -m prismatic.bench.train_speed``); their rows, in order."""
+def measure(steps: int = 20, warmup: int = 3, batch_size: int = 32, rounds: int = 1) -> list[dict[str, Any]]:
+    """Every variant in a fresh subprocess (``python -m prismatic.bench.train_speed``), ``rounds`` times in turn (so
+    the machine's drift falls on all of them); their rows in order, each with the median step time over the rounds
+    and every round's time in ``round_step_s``."""
+    runs: list[list[dict[str, Any]]] = [[] for _ in VARIANTS]
+    for _ in range(rounds):
+        for i in range(len(VARIANTS)):
+            job = {"variant": i, "steps": steps, "warmup": warmup, "batch_size": batch_size}
+            out = subprocess.run([sys.executable, "-m", "prismatic.bench.train_speed", json.dumps(job)],
+                                 capture_output=True, text=True, env={**os.environ, "WANDB_MODE": "disabled"})
+            if out.returncode != 0:
+                raise SystemExit(f"variant {VARIANTS[i]['name']!r} failed:\n{out.stderr[-3000:]}")
+            runs[i].append(json.loads(out.stdout.strip().splitlines()[-1]))
     rows = []
-    for i in range(len(VARIANTS)):
-        job = {"variant": i, "steps": steps, "warmup": warmup, "batch_size": batch_size}
-        out = subprocess.run([sys.executable, "-m", "prismatic.bench.train_speed", json.dumps(job)],
-                             capture_output=True, text=True, env={**os.environ, "WANDB_MODE": "disabled"})
-        if out.returncode != 0:
-            raise SystemExit(f"variant {VARIANTS[i]['name']!r} failed:\n{out.stderr[-3000:]}")
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    for per_round in runs:
+        times = sorted(r["step_s"] for r in per_round)
+        step_s = times[len(times) // 2]
+        row = dict(per_round[0], step_s=step_s, steps_per_s=1 / step_s, samples_per_s=batch_size / step_s,
+                   round_step_s=[r["step_s"] for r in per_round])
+        row["mfu"] = row["step_gflop"] * 1e9 / step_s / (row["matmul_gflops"] * 1e9)
+        rows.append(row)
     return rows
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from contextlib import contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
@@ -28,6 +28,7 @@ from torch.distributed.fsdp import FSDPModule, MixedPrecisionPolicy, fully_shard
 from timm.models.vision_transformer import Block, VisionTransformer
 from transformers.models.llama.modeling_llama import LlamaDecoderLayer
 
+from prismatic.training.cpu_attention import FullPrecisionAttention
 from prismatic.training.stages import unused_modules
 
 SHARDING = ("fsdp-full-shard", "fsdp-shard-grad-op")
@@ -41,6 +42,8 @@ class FSDPStrategy:
     activation_checkpointing: bool = True
     #: wrap with FSDP2 even in a world of one process (the default there is the plain module; see the docstring)
     fsdp_at_world_size_1: bool = False
+    #: under mixed precision on the CPU, attention computes in fp32 (faster there than its bf16 kernel)
+    cpu_attention_fp32: bool = True
 
     def __post_init__(self) -> None:
         if self.sharding not in SHARDING:
@@ -96,12 +99,17 @@ class FSDPStrategy:
                                 category=UserWarning)
         return model
 
-    def autocast(self, model: nn.Module, device: torch.device) -> Any:
+    @contextmanager
+    def autocast(self, model: nn.Module, device: torch.device) -> Iterator[None]:
         """The context of a forward: bf16 autocast for mixed precision on a plain (one-process) model, where no
-        FSDP2 policy casts the parameters; nothing otherwise."""
-        if self.mixed_precision and not isinstance(model, FSDPModule):
-            return torch.autocast(device.type, dtype=torch.bfloat16)
-        return nullcontext()
+        FSDP2 policy casts the parameters; on the CPU, attention in fp32 inside either bf16 forward
+        (:mod:`prismatic.training.cpu_attention`: the CPU's bf16 attention kernel is the slow one); nothing in fp32."""
+        with ExitStack() as stack:
+            if self.mixed_precision and not isinstance(model, FSDPModule):
+                stack.enter_context(torch.autocast(device.type, dtype=torch.bfloat16))
+            if self.mixed_precision and device.type == "cpu" and self.cpu_attention_fp32:
+                stack.enter_context(FullPrecisionAttention())
+            yield
 
     @staticmethod
     @contextmanager

@@ -33,6 +33,7 @@ from prismatic.training.optim import build_optimizer, build_scheduler
 from prismatic.training.prefetch import BatchPrefetcher
 from prismatic.training.runs import check_resume_compatible, export_run, save_run_config, training_policy_settings
 from prismatic.training.stages import count_parameters
+from prismatic.util.cpu import cpu_bf16_report
 from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets import IGNORE_INDEX, PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
 from prismatic.vla.datasets.statistics_file import save_dataset_statistics
@@ -62,7 +63,13 @@ class TrainConfig:
     #: wrap the model with FSDP2 in a one-process CPU run too (by default it trains the plain module there, to the
     #: same losses, faster: training/fsdp.py); for reproducing the sharded path on one process
     single_process_fsdp: bool = False
+    #: mixed precision on a CPU without bf16 units too (by default such a CPU trains in fp32, with a warning: there
+    #: bf16 is emulated and several times slower; training/cpu_attention.py)
+    force_cpu_bf16: bool = False
     save_interval: int = 2500
+    #: end this call after this step (checkpointed; the schedule still spans max_steps): a run split across calls,
+    #: or the first steps of a run measured (scripts/bench_train.py --curves); --resume continues it
+    stop_after_step: int | None = None
     keep_last_checkpoints: int = 2
     export_at_end: bool = True
     #: dtype of the exported model (the release ships bf16)
@@ -78,6 +85,18 @@ def cpu_threads_per_rank() -> int:
     that ranks never oversubscribe the cores (OpenMP threads fighting over a core made steps 10x slower)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, cores // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
+
+
+def mixed_precision(vla: VLAConfig, cfg: TrainConfig, ctx: DistributedContext) -> bool:
+    """Whether the run trains in bf16 mixed precision: as the recipe says, except on a CPU without bf16 units, which
+    trains in fp32 (unless ``--force_cpu_bf16``)."""
+    if not vla.enable_mixed_precision_training or ctx.device.type != "cpu" or cfg.force_cpu_bf16:
+        return vla.enable_mixed_precision_training
+    fast, line = cpu_bf16_report()
+    if not fast and ctx.is_main:
+        _log.warning("%s: training in fp32 instead of the recipe's bf16 mixed precision (--force_cpu_bf16 true to "
+                     "keep bf16)", line)
+    return fast
 
 
 def gradient_accumulation(vla: VLAConfig, world_size: int) -> int:
@@ -195,7 +214,7 @@ def train(cfg: TrainConfig) -> Path:
 
     # === Start-up: the model's shards on every rank, the data stream of this rank ===
     torch.manual_seed(cfg.seed)
-    strategy = FSDPStrategy(vla.train_strategy, vla.enable_mixed_precision_training, vla.reduce_in_full_precision,
+    strategy = FSDPStrategy(vla.train_strategy, mixed_precision(vla, cfg, ctx), vla.reduce_in_full_precision,
                             vla.enable_gradient_checkpointing, fsdp_at_world_size_1=cfg.single_process_fsdp)
     if vla.quantize_4bit:  # one GPU, not sharded: FSDP would turn the 4-bit weights into DTensors gathered every step
         model, processor = build_quantized_model(vla, cfg.pretrained_checkpoint, ctx.world_size, ctx.device)
@@ -251,7 +270,9 @@ def train(cfg: TrainConfig) -> Path:
     progress = progress_bar(total=max_steps, initial=step, desc=run_id, disable=not ctx.is_main)
 
     # === The loop: accumulate micro-batches, clip, step, log, save ===
-    while step < max_steps:
+    last_step = max_steps if cfg.stop_after_step is None else min(max_steps, cfg.stop_after_step)
+    reached = False
+    while step < last_step:
         t0 = time.perf_counter()
         micro_batches = [next(batches) for _ in range(accumulation)]
         grad_norm = optimizer_step(model, optimizer, micro_batches, metrics, strategy, ctx.device, vla.max_grad_norm,
@@ -272,7 +293,7 @@ def train(cfg: TrainConfig) -> Path:
 
         reached = (vla.target_action_accuracy is not None and len(recent_accuracy) == recent_accuracy.maxlen
                    and sum(recent_accuracy) / len(recent_accuracy) >= vla.target_action_accuracy)
-        if step % cfg.save_interval == 0 or step == max_steps or reached:
+        if step % cfg.save_interval == 0 or step == last_step or reached:
             with batches.consumed_position():  # the stream as of the batches trained on, not those read ahead
                 position = resharding.global_data_position(dataset, ctx.device).to_json()  # collective
                 ckpts.save(step, model, optimizer,
@@ -288,7 +309,7 @@ def train(cfg: TrainConfig) -> Path:
     progress.close()
     logger.close()
 
-    if cfg.export_at_end and ctx.is_main:
+    if cfg.export_at_end and ctx.is_main and (step >= max_steps or reached):  # not a run stopped part-way
         export_run(run_dir, run_dir / "hf", overwrite=True, dtype=cfg.export_dtype)
     distributed.barrier()
     distributed.shutdown()

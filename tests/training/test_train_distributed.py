@@ -144,11 +144,15 @@ def test_each_rank_writes_only_its_shards(straight, tmp_path) -> None:
 
 
 def test_six_steps_then_resume_to_twelve_equals_twelve_straight(straight, mix) -> None:
+    """The first call stops after step 6 of a 12-step run (``--stop_after_step``: checkpointed, not exported)."""
     data, root = mix
-    ok(torchrun(data, root / "runs", "resumed", "--vla.max_steps", str(HALF), "--dataset_modules",
-                f"[{root / 'killer.py'}]"))
+    ok(torchrun(data, root / "runs", "resumed", "--vla.max_steps", str(STEPS), "--stop_after_step", str(HALF),
+                "--dataset_modules", f"[{root / 'killer.py'}]"))
+    assert not (root / "runs" / "resumed" / "hf").exists()
+    assert (root / "runs" / "resumed" / "checkpoints" / f"step-{HALF:07d}").is_dir()
     ok(torchrun(data, root / "runs", "resumed", "--vla.max_steps", str(STEPS), "--resume", "true",
                 "--dataset_modules", f"[{root / 'killer.py'}]"))
+    assert (root / "runs" / "resumed" / "hf" / "config.json").is_file()
     a, b = metrics(straight), metrics(root / "runs" / "resumed")
     assert [r["step"] for r in b] == list(range(1, STEPS + 1))
     for key in ("loss", "action_accuracy", "l1_loss", "grad_norm"):
@@ -345,6 +349,26 @@ def test_the_l1_head_on_chunks_resumes_exactly_on_two_ranks(mix) -> None:
     assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
     assert all("bridge_orig/l1_loss" in r or "fractal20220817_data/l1_loss" in r for r in b)
     np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_bf16_mixed_precision_on_two_ranks_resumes_exactly(mix) -> None:
+    """bf16 mixed precision (FSDP2's bf16 parameters, the attention in fp32 on the CPU) on the mixture with
+    accumulation 2: 3 steps + resume == 6 straight, and it trains as the fp32 run does."""
+    data, root = mix
+    bf16 = ["--vla.enable_mixed_precision_training", "true", "--force_cpu_bf16", "true", "--dataset_modules",
+            f"[{root / 'killer.py'}]"]
+    ok(torchrun(data, root / "runs", "bf16-straight", "--vla.max_steps", "6", *bf16))
+    ok(torchrun(data, root / "runs", "bf16-resumed", "--vla.max_steps", "6", "--stop_after_step", "3", *bf16))
+    ok(torchrun(data, root / "runs", "bf16-resumed", "--vla.max_steps", "6", "--resume", "true", *bf16))
+    ok(torchrun(data, root / "runs", "fp32-six", "--vla.max_steps", "6", "--dataset_modules",
+                f"[{root / 'killer.py'}]"))
+    a, b = metrics(root / "runs" / "bf16-straight"), metrics(root / "runs" / "bf16-resumed")
+    assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
+    fp32 = [r["loss"] for r in metrics(root / "runs" / "fp32-six")]
+    np.testing.assert_allclose([r["loss"] for r in a], fp32, rtol=0, atol=0.05)
+    assert [r["loss"] for r in a] != fp32
 
 
 @pytest.mark.slow
