@@ -26,6 +26,7 @@ from typing import Optional
 
 import torch
 
+from prismatic.models.action_heads import HEADS
 from prismatic.bench.inference import (
     TINY_MODEL,
     Result,
@@ -56,7 +57,7 @@ def parse_args(argv: Optional[list[str]] = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
-    parser.add_argument("--heads", nargs="+", default=None, choices=["tokens", "tokens-parallel", "l1"],
+    parser.add_argument("--heads", nargs="+", default=None, choices=list(HEADS),
                         help="compare action heads instead of precisions (in the first of --precisions, default "
                              "fp32; see prismatic/bench/heads.py)")
     parser.add_argument("--action-chunk", type=int, default=8, help="actions per query of the chunked heads")

@@ -10,6 +10,7 @@ import argparse
 import json
 
 from prismatic.conf.models import ModelConfig
+from prismatic.models.action_heads import HEADS
 from prismatic.training.param_count import count
 from prismatic.training.stages import STAGES
 
@@ -19,7 +20,7 @@ def main() -> None:
     parser.add_argument("--model", required=True, help=f"one of {sorted(ModelConfig.get_known_choices())}")
     parser.add_argument("--strategy", default="full", choices=STAGES)
     parser.add_argument("--lora-rank", type=int, default=32)
-    parser.add_argument("--head", default="tokens", choices=["tokens", "tokens-parallel", "l1"])
+    parser.add_argument("--head", default="tokens", choices=list(HEADS))
     parser.add_argument("--action-chunk", type=int, default=1)
     args = parser.parse_args()
     print(json.dumps(count(args.model, args.strategy, args.lora_rank, args.head, args.action_chunk)))

@@ -28,8 +28,10 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     shuffle_buffer_size: int = 256_000
     image_aug: bool = False
 
-    #: how actions are decoded: tokens (the paper) | tokens-parallel | l1   (prismatic.models.action_heads)
+    #: how actions are decoded: tokens (the paper) | tokens-parallel | l1 | flow   (prismatic.models.action_heads)
     action_head: str = "tokens"
+    #: the flow head's Euler steps at inference (saved in the checkpoint's config)
+    flow_steps: int = 10
     #: actions per query K (the data pipeline's future action window is K - 1; the paper predicts one)
     action_chunk: int = 1
     #: actions of each chunk to execute open-loop before the next query, saved in the checkpoint's policy settings

@@ -5,6 +5,9 @@
   placeholder's logits over the 256 action bins give its token.
 - ``l1``: the same placeholders; their final hidden states go through an MLP to ``K x D`` continuous normalized
   actions, trained with L1 (OpenVLA-OFT's best recipe).
+- ``flow``: the same placeholders' states condition a flow-matching velocity field (pi0's action expert, here an
+  MLP per chunk step): trained to regress the velocity from noisy chunks to the target, and at inference the chunk
+  is integrated from noise in ``flow_steps`` Euler steps, the VLM's pass done once.
 
 Placeholders enter as **learned query embeddings**, one per slot (``K x D`` of them, owned by the head): they carry
 no content about the answer, only which chunk step and action dimension a slot stands for. OpenVLA-OFT feeds
@@ -15,13 +18,14 @@ normalized L1 of about 0.5 for 200 steps, where learned queries break the symmet
 never sees the placeholders, while every placeholder sees the whole prompt and every other placeholder of its
 row: the chunk is decoded jointly, bidirectionally.
 
-A new head (diffusion, flow matching) implements :class:`ActionHead`: ``loss(hidden, batch)`` for training and
+A new head implements :class:`ActionHead`: ``loss(hidden, batch)`` for training and
 ``predict(hidden)`` for inference, both on the placeholders' final hidden states ``[B, K x D, H]``, and gets a
 branch in :func:`build_action_head`. The model, the data pipeline and the server do not change.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import torch
@@ -30,8 +34,12 @@ import torch.nn.functional as F
 
 from prismatic.models.precision import input_dtype
 
-HEADS = ("tokens", "tokens-parallel", "l1")
-PARALLEL_HEADS = ("tokens-parallel", "l1")
+HEADS = ("tokens", "tokens-parallel", "l1", "flow")
+PARALLEL_HEADS = ("tokens-parallel", "l1", "flow")
+#: the heads whose actions are continuous (their own modules, not the LM head, make them)
+CONTINUOUS_HEADS = ("l1", "flow")
+#: integration steps of the flow head at inference (pi0's 10)
+DEFAULT_FLOW_STEPS = 10
 
 
 def check_head(name: str) -> str:
@@ -135,13 +143,91 @@ class L1RegressionHead(ActionHead):
         return {"actions": self._actions(hidden).clamp(-1, 1)}
 
 
+class FlowMatchingHead(ActionHead):
+    """Flow matching (pi0, Black et al. 2024) conditioned on the placeholders' states.
+
+    With the target chunk ``a`` (normalized), noise ``e`` and time ``t`` in (0, 1] drawn with more weight near the
+    noisy end (``0.999 Beta(1.5, 1) + 0.001``, one per sample), ``x_t = t e + (1 - t) a`` and the head regresses
+    the velocity ``e - a`` (mean squared error). The velocity field of chunk step ``k`` is an MLP on the sum of
+    three embeddings: step ``k``'s ``D`` placeholder states (concatenated, as the l1 head reads them), ``x_t[k]``,
+    and a sinusoidal embedding of ``t``. Inference starts from noise at ``t = 1`` and takes ``steps`` Euler steps
+    to ``t = 0``; the VLM runs once, each step only this MLP. Its noise comes from a generator seeded with
+    ``seed``, the same for every row of a batch, so a query's chunk is a function of its inputs alone (a deterministic
+policy, as the other heads are).
+    """
+
+    def __init__(self, chunk: int, action_dim: int, hidden_size: int, steps: int = DEFAULT_FLOW_STEPS,
+                 width: int | None = None, depth: int = 2, seed: int = 0) -> None:
+        super().__init__(chunk, action_dim, hidden_size)
+        if steps < 1:
+            raise ValueError(f"flow_steps must be >= 1, got {steps}")
+        width = width or hidden_size
+        self.steps, self.seed, self.width = steps, seed, width
+        self.condition = nn.Sequential(nn.LayerNorm(action_dim * hidden_size), nn.Linear(action_dim * hidden_size, width))
+        self.noisy_actions = nn.Linear(action_dim, width)
+        self.time = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, width))
+        layers: list[nn.Module] = [nn.GELU()]
+        for _ in range(depth - 1):
+            layers += [nn.Linear(width, width), nn.GELU()]
+        layers.append(nn.Linear(width, action_dim))
+        self.mlp = nn.Sequential(*layers)
+
+    def _time_features(self, t: torch.Tensor) -> torch.Tensor:
+        """``[...]`` times -> ``[..., width]`` sines and cosines over periods from 4e-3 to 4 (pi0's)."""
+        half = self.width // 2
+        fraction = torch.linspace(0.0, 1.0, half, device=t.device, dtype=torch.float32)
+        period = 4e-3 * (4.0 / 4e-3) ** fraction
+        angles = t.float()[..., None] / period * (2 * math.pi)
+        features = torch.cat([angles.sin(), angles.cos()], dim=-1)
+        return F.pad(features, (0, self.width - 2 * half))
+
+    def conditions(self, hidden: torch.Tensor) -> torch.Tensor:
+        """The placeholders' states ``[B, K x D, H]`` -> one conditioning vector per chunk step ``[B, K, W]``."""
+        steps = hidden.reshape(hidden.shape[0], self.chunk, self.action_dim * hidden.shape[-1])
+        return self.condition(steps.to(input_dtype(self.condition)))
+
+    def velocity(self, conditions: torch.Tensor, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """The velocity ``[B, K, D]`` at noisy chunks ``x`` ``[B, K, D]`` and times ``t`` ``[B]``."""
+        dtype = input_dtype(self.mlp)
+        time = self.time(self._time_features(t).to(dtype))[:, None]
+        return self.mlp(conditions + self.noisy_actions(x.to(dtype)) + time).float()
+
+    def loss(self, hidden, targets, num_items):
+        conditions = self.conditions(hidden)
+        target = targets["actions"].view(hidden.shape[0], self.chunk, self.action_dim).float()
+        noise = torch.randn_like(target)
+        beta = torch.distributions.Beta(torch.tensor(1.5, device=target.device), torch.tensor(1.0, device=target.device))
+        t = beta.sample((target.shape[0],)) * 0.999 + 0.001
+        x = t[:, None, None] * noise + (1 - t[:, None, None]) * target
+        v = self.velocity(conditions, x, t)
+        loss = (v - (noise - target)).square().sum()
+        # the clean chunk this velocity points to, x_t - t v: what the metrics read as the head's actions
+        estimate = (x - t[:, None, None] * v).detach()
+        return loss / (num_items if num_items is not None else target.numel()), {"actions": estimate}
+
+    def predict(self, hidden):
+        conditions = self.conditions(hidden)
+        # one draw shared by every row: a row's chunk does not depend on the batch it is queried in
+        generator = torch.Generator(device=hidden.device).manual_seed(self.seed)
+        x = torch.randn(1, self.chunk, self.action_dim, generator=generator, device=hidden.device)
+        x = x.expand(hidden.shape[0], -1, -1)
+        dt = 1.0 / self.steps
+        for i in range(self.steps):
+            t = torch.full((hidden.shape[0],), 1.0 - i * dt, device=hidden.device)
+            x = x - dt * self.velocity(conditions, x, t)
+        return {"actions": x.clamp(-1, 1)}
+
+
 def build_action_head(name: str, chunk: int, action_dim: int, hidden_size: int, lm_head: Callable | None,
-                      first_action_id: int, n_action_ids: int) -> ActionHead | None:
+                      first_action_id: int, n_action_ids: int, flow_steps: int = DEFAULT_FLOW_STEPS
+                      ) -> ActionHead | None:
     """The head module of ``name`` (None for the release's autoregressive ``tokens``)."""
     check_head(name)
     if name == "tokens":
         return None
     if name == "tokens-parallel":
         return ParallelTokenHead(chunk, action_dim, hidden_size, lm_head, first_action_id, n_action_ids)
+    if name == "flow":
+        return FlowMatchingHead(chunk, action_dim, hidden_size, steps=flow_steps)
     return L1RegressionHead(chunk, action_dim, hidden_size)
 

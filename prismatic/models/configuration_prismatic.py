@@ -88,8 +88,10 @@ class OpenVLAConfig(PrismaticConfig):
     #: the id of the bare "▁" piece that follows ``Out:`` before the action tokens (29871 for Llama-2; ours: the
     #: release hard-codes it, tiny tokenizers have their own)
     space_token_id: int = 29871
-    #: how actions are decoded (prismatic.models.action_heads): tokens (the release) | tokens-parallel | l1
+    #: how actions are decoded (prismatic.models.action_heads): tokens (the release) | tokens-parallel | l1 | flow
     action_head: str = "tokens"
+    #: the flow head's integration steps at inference (pi0's 10; a released config without it loads with 10)
+    flow_steps: int = 10
     #: actions per query (K); the released model predicts one
     action_chunk: int = 1
     #: action dimensions (D) of the parallel heads' placeholders (the tokens head reads it from the statistics)

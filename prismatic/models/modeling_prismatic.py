@@ -295,7 +295,8 @@ class OpenVLAForActionPrediction(WithPolicySettings, PrismaticForConditionalGene
         self.action_tokenizer = ActionTokenizer(self.base_vocab_size, n_bins=config.n_action_bins)
         head = build_action_head(config.action_head, config.action_chunk, config.action_dim or 0,
                                  config.text_config.hidden_size, self.language_model.get_output_embeddings(),
-                                 self.base_vocab_size - config.n_action_bins, config.n_action_bins)
+                                 self.base_vocab_size - config.n_action_bins, config.n_action_bins,
+                                 flow_steps=getattr(config, "flow_steps", 10))
         if head is not None:
             self.action_head = head
         if config.proprio_dim:

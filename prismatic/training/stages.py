@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import torch.nn as nn
 
+from prismatic.models.action_heads import CONTINUOUS_HEADS
+
 STAGES = ("full", "frozen-vision", "last-layer", "sandwich", "lora")
 
 
@@ -78,8 +80,8 @@ def apply_stage(model: nn.Module, stage: str, lora: LoRAConfig | None = None) ->
 
 def unused_modules(model: nn.Module) -> list[nn.Module]:
     """Modules the VLA's forward never runs: in each timm ViT the last block (features come from the
-    second-to-last, SPEC §1), the final norm and the pooling / classifier head; with the ``l1`` action head, the LM
-    head (actions come from the head's MLP). Kept for the checkpoint format."""
+    second-to-last, SPEC §1), the final norm and the pooling / classifier head; with a continuous head (``l1``, ``flow``), the LM
+    head (actions come from the head's MLP; the flow head's too). Kept for the checkpoint format."""
     from timm.models.vision_transformer import VisionTransformer
 
     out: list[nn.Module] = []
@@ -88,7 +90,8 @@ def unused_modules(model: nn.Module) -> list[nn.Module]:
             out.append(module.blocks[-1])
             out.extend(m for m in (module.norm, module.fc_norm, getattr(module, "attn_pool", None), module.head)
                        if isinstance(m, nn.Module))
-        elif getattr(getattr(module, "config", None), "action_head", None) == "l1" and hasattr(module, "language_model"):
+        elif getattr(getattr(module, "config", None), "action_head", None) in CONTINUOUS_HEADS and hasattr(
+                module, "language_model"):
             out.append(module.language_model.get_output_embeddings())
     return out
 

@@ -99,6 +99,11 @@ def mixed_precision(vla: VLAConfig, cfg: TrainConfig, ctx: DistributedContext) -
     return fast
 
 
+def step_seed(seed: int, step: int, rank: int) -> int:
+    """The torch seed of optimizer step ``step`` (0-based) on ``rank``: distinct for every (seed, step, rank)."""
+    return (seed * 1_000_003 + step) * 4099 + rank
+
+
 def gradient_accumulation(vla: VLAConfig, world_size: int) -> int:
     """Global batch = per-device batch x world size x accumulation steps (an error names what to pass if none fits)."""
     return resharding.batch_split(vla.global_batch_size, vla.per_device_batch_size, world_size)
@@ -275,6 +280,10 @@ def train(cfg: TrainConfig) -> Path:
     while step < last_step:
         t0 = time.perf_counter()
         micro_batches = [next(batches) for _ in range(accumulation)]
+        # the step's random draws (the flow head's noise and times) depend only on (seed, step, rank), so a resumed
+        # run draws what the uninterrupted one would have; seeded after the batches, whose first fetch in a process
+        # draws the DataLoader's base seed
+        torch.manual_seed(step_seed(cfg.seed, step, ctx.rank))
         grad_norm = optimizer_step(model, optimizer, micro_batches, metrics, strategy, ctx.device, vla.max_grad_norm,
                                    ctx.world_size)
         scheduler.step()

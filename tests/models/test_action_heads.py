@@ -105,7 +105,7 @@ def test_flash_attention_is_refused_for_parallel_heads() -> None:
         tiny("tokens-parallel", "flash_attention_2")
 
 
-@pytest.mark.parametrize("head", ["tokens", "tokens-parallel", "l1"])
+@pytest.mark.parametrize("head", ["tokens", "tokens-parallel", "l1", "flow"])
 def test_chunk_shapes_and_batch_rows_equal_single_calls(head, rng) -> None:
     model, processor = tiny(head)
     images = [random_image(rng, 64) for _ in range(2)]
@@ -123,17 +123,25 @@ def test_the_release_head_keeps_its_shape_and_has_no_new_parameters(rng) -> None
     assert not hasattr(model, "action_head") and model.state_dict().keys() == reference.state_dict().keys()
 
 
-@pytest.mark.parametrize("head", ["tokens-parallel", "l1"])
+@pytest.mark.parametrize("head", ["tokens-parallel", "l1", "flow"])
 def test_every_head_round_trips_through_the_released_layout(head, tmp_path, rng) -> None:
+    import json
+
     from transformers import AutoModelForImageTextToText
 
     import prismatic  # noqa: F401
     from prismatic.models.checkpoint import save_checkpoint
 
     model, processor = tiny(head)
+    if head == "flow":  # a non-default number of integration steps travels in config.json
+        model.config.flow_steps = model.action_head.steps = 4
     save_checkpoint(model, processor, tmp_path / "ckpt")
+    written = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    assert written["flow_steps"] == (4 if head == "flow" else 10)
     loaded = AutoModelForImageTextToText.from_pretrained(tmp_path / "ckpt")
     assert loaded.config.action_head == head and loaded.config.action_chunk == CHUNK
+    if head == "flow":
+        assert loaded.action_head.steps == 4
     inputs = processor(vla_prompt("stack the blocks"), random_image(rng, 64))
     np.testing.assert_allclose(loaded.predict_action(**inputs), model.predict_action(**inputs), atol=1e-6)
 
@@ -143,3 +151,17 @@ def test_l1_head_parameter_count_on_the_7b() -> None:
     model = build_vla(config, device="meta")
     n = sum(p.numel() for p in model.action_head.parameters())
     assert 130e6 < n < 160e6, n  # OpenVLA-OFT's head: about 150 M
+
+
+def test_flow_head_parameter_count_on_the_7b() -> None:
+    config = vla_config(ModelConfig.named("prism-dinosiglip-224px+7b"), action_head="flow", action_chunk=8,
+                        action_dim=7)
+    model = build_vla(config, device="meta")
+    n = sum(p.numel() for p in model.action_head.parameters())
+    h, dh = 4096, 7 * 4096  # the LLM width; one chunk step's 7 slot states, concatenated
+    expected = (8 * 7 * h  # the slots' queries
+                + 2 * dh + dh * h + h  # condition: LayerNorm, Linear
+                + 7 * h + h  # the noisy actions' embedding
+                + 2 * (h * h + h)  # the time MLP
+                + h * h + h + h * 7 + 7)  # the velocity MLP
+    assert n == expected == 168_136_711, n

@@ -44,7 +44,7 @@ from pathlib import Path
 from prismatic.eval.metaworld.demonstrations import collect_demonstrations
 from prismatic.eval.metaworld.results import baselines, results_record
 from prismatic.eval.metaworld.training import train_vla
-from prismatic.eval.metaworld.variants import EMA_DECAY, QUICKSTART_DEFAULT, QuickstartVariant
+from prismatic.eval.metaworld.variants import EMA_DECAY, HEADS, QUICKSTART_DEFAULT, QuickstartVariant
 
 DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
 #: Meta-World's MT10 (Yu et al. 2019): one policy, ten tasks, two pairs sharing a scene (drawer and window open /
@@ -85,7 +85,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="plumbing check: 4 demos, 3 training steps, 2 episodes of at most 20 steps per task")
     parser.add_argument("--seed", type=int, default=0)
     default = QUICKSTART_DEFAULT
-    parser.add_argument("--head", default=default.head, choices=["tokens", "tokens-parallel", "l1"],
+    parser.add_argument("--head", default=default.head, choices=list(HEADS),
                         help=f"action head (prismatic.models.action_heads; default {default.head})")
     parser.add_argument("--action-chunk", type=int, default=default.chunk,
                         help=f"actions per query (K; default {default.chunk})")

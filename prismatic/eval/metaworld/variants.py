@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
-HEADS = ("tokens", "tokens-parallel", "l1")
+from prismatic.models.action_heads import HEADS
 #: Meta-World's proprioceptive state: hand xyz and gripper opening (``observation/state``, the env's ``proprio``).
 PROPRIO_DIM = 4
 PREFIX = "metaworld"
