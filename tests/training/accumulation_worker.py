@@ -41,6 +41,30 @@ def samples(action_tokenizer, processor) -> list[dict]:
     return out
 
 
+def train_on_samples(steps: int, mixed_precision: bool = False, fsdp: bool = False
+                     ) -> tuple[list[float], torch.nn.Module]:
+    """``steps`` optimizer steps of the tiny VLA in this process on the fixed samples (two micro-batches a step, as
+    with accumulation 2), under the strategy's ``mixed_precision`` and FSDP2-at-world-size-1 settings; the loss of
+    every step and the model."""
+    ctx = distributed.init_distributed()
+    torch.manual_seed(0)
+    vla = VLAConfig.named("tiny+mx-tiny-bridge")
+    strategy = FSDPStrategy(vla.train_strategy, mixed_precision, True, False, fsdp_at_world_size_1=fsdp)
+    model, processor, _ = build_sharded_model(vla, None, None, lambda m: strategy.shard(m, ctx.device, 1), ctx.device,
+                                              True)
+    collate = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)
+    batch = collate(samples(model.action_tokenizer, processor))
+    metrics = ActionMetrics(["ds_a", "ds_b"], model.action_tokenizer, ctx.device)
+    batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
+    model.train()
+    optimizer = build_optimizer(model, 1e-3, 0.0)
+    losses = []
+    for _ in range(steps):
+        optimizer_step(model, optimizer, [batch, batch], metrics, strategy, ctx.device, 1.0, 1)
+        losses.append(metrics.reduce()["loss"])
+    return losses, model
+
+
 def run(out: Path, accumulation: int, stage: str = "full") -> None:
     ctx = distributed.init_distributed()
     torch.manual_seed(0)

@@ -7,15 +7,8 @@ import torch
 import torch.nn.functional as F
 
 from prismatic.conf.vla import VLAConfig
-from prismatic.training import distributed
 from prismatic.training.cpu_attention import FullPrecisionAttention
-from prismatic.training.fsdp import FSDPStrategy
-from prismatic.training.metrics import ActionMetrics
-from prismatic.training.model_init import build_sharded_model
-from prismatic.training.optim import build_optimizer
-from prismatic.training.train import optimizer_step
-from prismatic.vla.datasets import PaddedCollatorForActionPrediction
-from training.accumulation_worker import samples
+from training.accumulation_worker import train_on_samples
 
 
 def _qkv(dtype: torch.dtype = torch.bfloat16) -> list[torch.Tensor]:
@@ -63,22 +56,7 @@ def test_fp32_attention_bool_masks_and_other_calls_pass_through_unchanged() -> N
 
 
 def _ten_steps(mixed_precision: bool) -> list[float]:
-    ctx = distributed.init_distributed()
-    torch.manual_seed(0)
-    vla = VLAConfig.named("tiny+mx-tiny-bridge")
-    strategy = FSDPStrategy(vla.train_strategy, mixed_precision, True, False)
-    model, processor, _ = build_sharded_model(vla, None, None, lambda m: strategy.shard(m, ctx.device, 1), ctx.device,
-                                              True)
-    collate = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)
-    batch = collate(samples(model.action_tokenizer, processor))
-    metrics = ActionMetrics(["ds_a", "ds_b"], model.action_tokenizer, ctx.device)
-    batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
-    model.train()
-    optimizer = build_optimizer(model, 1e-3, 0.0)
-    losses = []
-    for _ in range(10):
-        optimizer_step(model, optimizer, [batch, batch], metrics, strategy, ctx.device, 1.0, 1)
-        losses.append(metrics.reduce()["loss"])
+    losses, model = train_on_samples(10, mixed_precision=mixed_precision)
     assert all(p.dtype == torch.float32 for p in model.parameters())  # fp32 master weights either way
     return losses
 

@@ -17,7 +17,7 @@ from prismatic.training.model_init import build_sharded_model
 from prismatic.training.optim import build_optimizer
 from prismatic.training.train import optimizer_step
 from prismatic.vla.datasets import PaddedCollatorForActionPrediction
-from training.accumulation_worker import samples
+from training.accumulation_worker import samples, train_on_samples
 
 
 def one_step(checkpointing: bool) -> tuple[torch.nn.Module, dict[str, torch.Tensor]]:
@@ -71,22 +71,7 @@ def test_bf16_mixed_precision_leaves_the_targets_the_state_and_the_token_count_i
 
 
 def _twenty_steps(fsdp: bool) -> tuple[list[float], dict[str, torch.Tensor], torch.nn.Module]:
-    ctx = distributed.init_distributed()
-    torch.manual_seed(0)
-    vla = VLAConfig.named("tiny+mx-tiny-bridge")
-    strategy = FSDPStrategy(vla.train_strategy, False, True, False, fsdp_at_world_size_1=fsdp)
-    model, processor, _ = build_sharded_model(vla, None, None, lambda m: strategy.shard(m, ctx.device, 1), ctx.device,
-                                              True)
-    collate = PaddedCollatorForActionPrediction(processor.tokenizer.model_max_length, processor.tokenizer.pad_token_id)
-    batch = collate(samples(model.action_tokenizer, processor))
-    metrics = ActionMetrics(["ds_a", "ds_b"], model.action_tokenizer, ctx.device)
-    batch["dataset_ids"] = metrics.dataset_ids(batch["dataset_names"])
-    model.train()
-    optimizer = build_optimizer(model, 1e-3, 0.0)
-    losses = []
-    for _ in range(20):  # two micro-batches a step, as with accumulation 2
-        optimizer_step(model, optimizer, [batch, batch], metrics, strategy, ctx.device, 1.0, 1)
-        losses.append(metrics.reduce()["loss"])
+    losses, model = train_on_samples(20, fsdp=fsdp)
     return losses, get_model_state_dict(model, options=StateDictOptions(full_state_dict=True, cpu_offload=True)), model
 
 
