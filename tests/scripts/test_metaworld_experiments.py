@@ -41,10 +41,16 @@ FAKE_QUICKSTART = textwrap.dedent('''
                 train_seed=int(a.train_seed) if a.train_seed else None)
     with open(out.parent / "calls.txt", "a") as f:
         f.write(" ".join(sys.argv[1:]) + "\\n")
-    if os.environ.get("FAKE_SLEEP"):  # concurrency check: each run says when it ran and with how many threads
-        begin = time.time()
+    if os.environ.get("FAKE_BARRIER"):  # concurrency check: a barrier, not a clock (process start-up varies)
+        barrier, peers = os.environ["FAKE_BARRIER"].rsplit(":", 1)
+        (pathlib.Path(barrier) / f"{a.seed}_{v.name}").touch()
+        deadline = time.time() + 60  # runs made one after another would each wait here alone, then report 1
+        while len(list(pathlib.Path(barrier).iterdir())) < int(peers) and time.time() < deadline:
+            time.sleep(0.05)
+        seen = len(list(pathlib.Path(barrier).iterdir()))
+        (out / f"ran_{v.name}.json").write_text(json.dumps([seen, os.environ.get("OMP_NUM_THREADS")]))
+    if os.environ.get("FAKE_SLEEP"):
         time.sleep(float(os.environ["FAKE_SLEEP"]))
-        (out / f"ran_{v.name}.json").write_text(json.dumps([begin, time.time(), os.environ.get("OMP_NUM_THREADS")]))
     if a.proprio and not a.wrist:
         time.sleep(60)  # hangs: the runner's time-out kills it
     if a.proprio:
@@ -153,7 +159,8 @@ def test_mean_row_over_seeds() -> None:
 
 def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_quickstart: list[str],
                                                           monkeypatch) -> None:
-    monkeypatch.setenv("FAKE_SLEEP", "3")
+    (tmp_path / "barrier").mkdir()
+    monkeypatch.setenv("FAKE_BARRIER", f"{tmp_path / 'barrier'}:3")
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.setattr(experiments.os, "cpu_count", lambda: 6)
     out = tmp_path / "exp"
@@ -162,8 +169,7 @@ def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_q
     assert [(r["seed"], r["status"], r["torch_threads"]) for r in records] == [(0, "ok", "2"), (1, "ok", "2"),
                                                                                (2, "ok", "2")]
     spans = [json.loads((out / f"seed{s}" / "ran_metaworld-wrist.json").read_text()) for s in (0, 1, 2)]
-    assert all(threads == "2" for *_, threads in spans)
-    assert max(begin for begin, *_ in spans) < min(end for _, end, _ in spans)  # all three were running at once
+    assert spans == [[3, "2"]] * 3  # each run met the other two at the barrier: all three ran at once
     assert "mean of 3 seeds (range)" in (out / "table_test.md").read_text()
     with pytest.raises(ValueError, match="jobs"):
         experiments.run_experiments(out, [QuickstartVariant()], [0], "test", fake_quickstart, measure=_Timing(), jobs=0)
@@ -172,7 +178,8 @@ def test_seeds_run_at_once_with_a_share_of_the_cores_each(tmp_path: Path, fake_q
 def test_a_seeds_variants_run_side_by_side(tmp_path: Path, fake_quickstart: list[str], monkeypatch) -> None:
     """Three trainer seeds of one recipe on one goal seed run at once (the quick start collects under a lock,
     tests/vla_scripts/test_quickstart.py); a variant given twice runs once."""
-    monkeypatch.setenv("FAKE_SLEEP", "2")
+    (tmp_path / "barrier").mkdir()
+    monkeypatch.setenv("FAKE_BARRIER", f"{tmp_path / 'barrier'}:3")
     out = tmp_path / "exp"
     runs = [QuickstartVariant("l1", 8, 4, wrist=True, train_seed=s) for s in (8, 9, 10)]
     records = experiments.run_experiments(out, [*runs, runs[1]], [102], "validation", fake_quickstart,
@@ -181,7 +188,7 @@ def test_a_seeds_variants_run_side_by_side(tmp_path: Path, fake_quickstart: list
     assert [v.name for v in runs] == [f"metaworld-l1-k8-x4-wrist-ts{s}" for s in (8, 9, 10)]
     assert sorted(call.split("--train-seed ")[1].split()[0] for call in _calls(out)) == ["10", "8", "9"]
     spans = [json.loads((out / "seed102" / f"ran_{v.name}.json").read_text()) for v in runs]
-    assert max(b for b, *_ in spans) < min(e for _, e, _ in spans)  # all three at once
+    assert [seen for seen, _ in spans] == [3, 3, 3]  # all three at once
     assert "trainer seed 9" in (out / "table_validation.md").read_text()
 
 
