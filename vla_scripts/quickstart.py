@@ -2,7 +2,7 @@
 it closed-loop on held-out goals beside the scripted expert and a random policy.
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
-        [--head tokens|tokens-parallel|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
+        [--head tokens|fast|tokens-parallel|l1|flow --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
         [--episodes-per-task N] [--task-episodes TASK=N ...] [--action-noise SIGMA]
 
 All flags: ``--help``. The job itself reads top to bottom in prismatic/eval/metaworld/quickstart.py (also

@@ -3,7 +3,10 @@ second and LLM passes per query at each batch size, every head on the same archi
 timed in turn within one run (so a change in the machine's load affects them alike).
 
 ``tokens`` is the release's head and predicts one action per query (``action_dim`` LLM passes); the other heads
-predict ``action_chunk`` actions per query (``tokens-parallel`` and ``l1``: one LLM pass for the whole chunk).
+predict ``action_chunk`` actions per query (``tokens-parallel``, ``l1`` and ``flow``: one LLM pass for the whole
+chunk; ``fast``: one pass per FAST id until EOS). With random weights ``fast`` rarely emits EOS, so it runs to its
+cap of ``K x D + 1`` passes: its worst case; a trained model stops after about the ids per chunk that
+``scripts/bench_fast.py`` measures on the data. The passes column counts what was timed.
 Several models (the tiny one and the perf-sized one) go through the same function in one run, each in one precision
 (``fp32`` or ``bf16``, :func:`prismatic.models.precision.set_precision`).
 """
@@ -45,8 +48,37 @@ def head_model(model_id: str, head: str, chunk: int, device: torch.device, seed:
     tokenizer = build_tokenizer(model_cfg) if get_llm_spec(model_cfg.llm_backbone_id).tokenizer_path else None
     config = vla_config(model_cfg, bench_norm_stats(ACTION_DIM), tokenizer, action_head=head, action_chunk=chunk,
                         action_dim=ACTION_DIM if head != "tokens" else None)
+    if head == "fast":
+        config.fast_tokenizer = synthetic_fast_tokenizer(chunk, seed).to_dict()
     torch.manual_seed(seed)
     return build_vla(config, device=device).eval()
+
+
+def synthetic_fast_tokenizer(chunk: int, seed: int) -> Any:
+    """A FAST tokenizer fitted on smooth random chunks (slow sinusoids per dimension): the bench has no data."""
+    import numpy as np
+
+    from prismatic.vla.fast_tokenizer import FastTokenizer
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, chunk)[:, None]
+    chunks = [np.clip(rng.uniform(-0.6, 0.6, ACTION_DIM) + rng.uniform(0, 0.3, ACTION_DIM)
+                      * np.sin(2 * np.pi * rng.uniform(0.2, 1.0, ACTION_DIM) * t), -1, 1) for _ in range(2000)]
+    return FastTokenizer.train(chunks, chunk, ACTION_DIM, vocab_size=256)
+
+
+def _counting_passes(model: Any) -> list[int]:
+    """Record the ids each greedy decode of ``model`` produced (its LLM passes)."""
+    seen: list[int] = []
+    original = model.greedy_action_tokens
+
+    def counted(*args: Any, **kwargs: Any) -> torch.Tensor:
+        tokens = original(*args, **kwargs)
+        seen.append(int(tokens.shape[1]))
+        return tokens
+
+    model.greedy_action_tokens = counted
+    return seen
 
 
 def run_heads(model_id: str, heads: list[str], chunk: int, batch_sizes: list[int], iters: int, warmup: int,
@@ -59,13 +91,16 @@ def run_heads(model_id: str, heads: list[str], chunk: int, batch_sizes: list[int
                                   vision=precision, llm=precision) for head in heads}
     ids, pixels = make_inputs(next(iter(models.values())).config, max(batch_sizes), prompt_len, seed + 1)
     ids, pixels = ids.to(device), pixels.to(device, DTYPES[precision])
+    passes_seen = {head: _counting_passes(m) for head, m in models.items() if head == "fast"}
     results = []
     for batch in batch_sizes:
         calls = [lambda m=m: m.predict_action(input_ids=ids[:batch], pixel_values=pixels[:batch]) for m in
                  models.values()]
         for (head, model), seconds in zip(models.items(), median_seconds(calls, iters, warmup, device)):
             k = model.config.action_chunk
-            passes = 1 if head != "tokens" else k * ACTION_DIM
+            passes = {"tokens": k * ACTION_DIM}.get(head, 1)
+            if head in passes_seen:
+                passes = max(passes_seen[head][-(iters + warmup):])
             results.append(HeadResult(model_id, precision, head, k, batch, seconds, batch * k / seconds, passes))
         log(f"# {model_id} ({precision}), batch {batch} done", flush=True)
     return results

@@ -28,16 +28,21 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     shuffle_buffer_size: int = 256_000
     image_aug: bool = False
 
-    #: how actions are decoded: tokens (the paper) | tokens-parallel | l1 | flow   (prismatic.models.action_heads)
+    #: how actions are decoded: tokens (the paper) | fast | tokens-parallel | l1 | flow (prismatic.models.action_heads)
     action_head: str = "tokens"
     #: the flow head's Euler steps at inference (saved in the checkpoint's config)
     flow_steps: int = 10
+    #: the fast head's tokenizer, trained at start-up on the first `fast_fit_chunks` normalized chunks of the
+    #: mixture: DCT scale (pi0-FAST's 10) and FAST ids (the reference's 1024; they take the LLM's last ids)
+    fast_scale: float = 10.0
+    fast_vocab_size: int = 1024
+    fast_fit_chunks: int = 4096
     #: actions per query K (the data pipeline's future action window is K - 1; the paper predicts one)
     action_chunk: int = 1
     #: actions of each chunk to execute open-loop before the next query, saved in the checkpoint's policy settings
     #: for every consumer (None: all K)
     execute_steps: int | None = None
-    #: action dimensions D (the parallel heads' placeholders per chunk step; 7 for the EEF convention)
+    #: action dimensions D (the parallel heads' placeholders per chunk step, FAST's chunk width; 7 for EEF)
     action_dim: int = 7
     #: camera views the model sees, in this order (patches concatenated): primary (the paper), wrist (OpenVLA-OFT)
     camera_views: tuple[str, ...] = ("primary",)
@@ -122,7 +127,9 @@ for _suite in ("spatial", "object", "goal", "10"):
 _TINY = dict(base_vlm="tiny-dinosiglip+tiny-llama", expected_world_size=1, global_batch_size=8,
              per_device_batch_size=8, learning_rate=1e-3, shuffle_buffer_size=1_000, max_steps=200,
              target_action_accuracy=None, enable_gradient_checkpointing=False,
-             enable_mixed_precision_training=False)
+             enable_mixed_precision_training=False,
+             # the fast head's ids take the tiny vocabulary's last 256 (of 1280), the bins' share, not 1024 of them
+             fast_vocab_size=256)
 register_vla("tiny+mx-tiny-bridge", data_mix="bridge", **_TINY)
 # The tiny mixture on two CPU ranks with gradient accumulation 2 (2 ranks x 4 x 2 = 16): the README's torchrun example
 register_vla("tiny+mx-tiny-mix", parent="tiny+mx-tiny-bridge", data_mix="bridge_fractal", expected_world_size=2,

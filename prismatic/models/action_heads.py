@@ -1,6 +1,8 @@
 """Action heads: how the VLA turns the LLM's output into an action chunk of ``K`` steps of ``D`` dimensions.
 
 - ``tokens`` (the release): the ``K x D`` action tokens are generated one at a time (``K x D`` LLM passes).
+- ``fast`` (pi0-FAST): the chunk compressed into FAST ids (:mod:`prismatic.vla.fast_tokenizer`: DCT, rounding,
+  BPE trained on the data), generated one at a time until EOS, usually far fewer than ``K x D``.
 - ``tokens-parallel``: the prompt is followed by ``K x D`` *placeholder* positions, decoded in one pass; each
   placeholder's logits over the 256 action bins give its token.
 - ``l1``: the same placeholders; their final hidden states go through an MLP to ``K x D`` continuous normalized
@@ -34,8 +36,12 @@ import torch.nn.functional as F
 
 from prismatic.models.precision import input_dtype
 
-HEADS = ("tokens", "tokens-parallel", "l1", "flow")
+HEADS = ("tokens", "fast", "tokens-parallel", "l1", "flow")
 PARALLEL_HEADS = ("tokens-parallel", "l1", "flow")
+#: the heads generated one id at a time by the LM head, ending in EOS (no module of their own)
+AUTOREGRESSIVE_HEADS = ("tokens", "fast")
+#: the heads whose config names the action dimension D (``tokens`` reads it from the statistics)
+HEADS_WITH_ACTION_DIM = (*PARALLEL_HEADS, "fast")
 #: the heads whose actions are continuous (their own modules, not the LM head, make them)
 CONTINUOUS_HEADS = ("l1", "flow")
 #: integration steps of the flow head at inference (pi0's 10)
@@ -221,9 +227,9 @@ policy, as the other heads are).
 def build_action_head(name: str, chunk: int, action_dim: int, hidden_size: int, lm_head: Callable | None,
                       first_action_id: int, n_action_ids: int, flow_steps: int = DEFAULT_FLOW_STEPS
                       ) -> ActionHead | None:
-    """The head module of ``name`` (None for the release's autoregressive ``tokens``)."""
+    """The head module of ``name`` (None for the autoregressive ``tokens`` and ``fast``: the LM head decodes)."""
     check_head(name)
-    if name == "tokens":
+    if name in AUTOREGRESSIVE_HEADS:
         return None
     if name == "tokens-parallel":
         return ParallelTokenHead(chunk, action_dim, hidden_size, lm_head, first_action_id, n_action_ids)

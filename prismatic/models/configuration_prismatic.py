@@ -88,13 +88,16 @@ class OpenVLAConfig(PrismaticConfig):
     #: the id of the bare "▁" piece that follows ``Out:`` before the action tokens (29871 for Llama-2; ours: the
     #: release hard-codes it, tiny tokenizers have their own)
     space_token_id: int = 29871
-    #: how actions are decoded (prismatic.models.action_heads): tokens (the release) | tokens-parallel | l1 | flow
+    #: how actions are decoded (prismatic.models.action_heads): tokens (the release) | fast | tokens-parallel | l1 | flow
     action_head: str = "tokens"
     #: the flow head's integration steps at inference (pi0's 10; a released config without it loads with 10)
     flow_steps: int = 10
+    #: the ``fast`` head's trained tokenizer (prismatic.vla.fast_tokenizer.FastTokenizer.to_dict: settings and BPE
+    #: merges, tens of kB), kept in config.json so every path that saves or loads a config carries it
+    fast_tokenizer: dict[str, Any] | None = None
     #: actions per query (K); the released model predicts one
     action_chunk: int = 1
-    #: action dimensions (D) of the parallel heads' placeholders (the tokens head reads it from the statistics)
+    #: action dimensions (D) of the parallel heads' placeholders and of FAST chunks (tokens reads the statistics)
     action_dim: int | None = None
     #: proprioceptive state dimensions (0 in the release: no state input). The normalized state is projected to
     #: one token by a small MLP, placed right after the image patches (SPEC §1 layout: BOS, patches, state, text)

@@ -46,8 +46,11 @@ def align_prompts(input_ids: torch.LongTensor, attention_mask: torch.Tensor | No
 @torch.inference_mode()
 def greedy_tokens(model: Any, input_ids: torch.LongTensor, attention_mask: torch.Tensor,
                   pixel_values: torch.FloatTensor, n_tokens: int, static_cache: bool = False,
-                  proprio: torch.Tensor | None = None) -> torch.LongTensor:
-    """Exactly ``n_tokens`` greedy tokens per row of *aligned* inputs: one prefill, then a KV-cached argmax loop."""
+                  proprio: torch.Tensor | None = None, stop_id: int | None = None) -> torch.LongTensor:
+    """Exactly ``n_tokens`` greedy tokens per row of *aligned* inputs: one prefill, then a KV-cached argmax loop.
+
+    With ``stop_id`` (the FAST head's EOS) at most ``n_tokens``: the loop ends once every row has emitted it, and a
+    row that ended first is padded with it (``generate``'s convention), so ``[B, <= n_tokens]`` comes back."""
     cache = None
     if static_cache:
         total = input_ids.shape[1] + model.num_patches + n_tokens
@@ -57,16 +60,37 @@ def greedy_tokens(model: Any, input_ids: torch.LongTensor, attention_mask: torch
     cache, mask = out.cache, out.attention_mask
     next_tok = out.logits[:, -1].argmax(dim=-1)
     tokens = [next_tok]
+    stopper = _Stopper(stop_id, next_tok)
     ones = torch.ones(mask.shape[0], 1, dtype=mask.dtype, device=mask.device)
     for _ in range(n_tokens - 1):
+        if stopper.all_stopped():
+            break
         mask = torch.cat([mask, ones], dim=1)
         position_ids = mask.long().sum(dim=1, keepdim=True) - 1
         step = model.language_model(input_ids=next_tok[:, None], attention_mask=mask, position_ids=position_ids,
                                     cache=cache, use_cache=True)
         cache = step.cache
-        next_tok = step.logits[:, -1].argmax(dim=-1)
+        next_tok = stopper.update(step.logits[:, -1].argmax(dim=-1))
         tokens.append(next_tok)
     return torch.stack(tokens, dim=1)
+
+
+class _Stopper:
+    """Which rows have emitted ``stop_id`` (None: never stop early); later ids of a stopped row become it."""
+
+    def __init__(self, stop_id: int | None, first: torch.Tensor) -> None:
+        self.stop_id = stop_id
+        self.done = None if stop_id is None else first == stop_id
+
+    def update(self, next_tok: torch.Tensor) -> torch.Tensor:
+        if self.stop_id is None:
+            return next_tok
+        next_tok = torch.where(self.done, torch.full_like(next_tok, self.stop_id), next_tok)
+        self.done = self.done | (next_tok == self.stop_id)
+        return next_tok
+
+    def all_stopped(self) -> bool:
+        return self.done is not None and bool(self.done.all())  # one host sync per step, only with a stop id
 
 
 class CompiledDecoder:
@@ -107,8 +131,8 @@ class CompiledDecoder:
 
     @torch.inference_mode()
     def tokens(self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor,
-               n_tokens: int, proprio: torch.Tensor | None = None) -> torch.LongTensor:
-        """The same ids as :func:`greedy_tokens` for aligned inputs."""
+               n_tokens: int, proprio: torch.Tensor | None = None, stop_id: int | None = None) -> torch.LongTensor:
+        """The same ids as :func:`greedy_tokens` for aligned inputs (``stop_id`` included)."""
         batch, prompt = input_ids.shape
         if prompt > self.max_prompt_tokens:
             raise ValueError(f"the prompt has {prompt} tokens, over the compiled decoder's max_prompt_tokens="
@@ -125,8 +149,61 @@ class CompiledDecoder:
         position_ids = prefix.long().sum(dim=1, keepdim=True) - 1
         next_tok = out.logits[:, -1].argmax(dim=-1)
         tokens = [next_tok]
+        stopper = _Stopper(stop_id, next_tok)
         for _ in range(n_tokens - 1):
+            if stopper.all_stopped():
+                break
             position_ids = position_ids + 1
-            next_tok = self._step(next_tok[:, None], position_ids, mask, cache)
-            tokens.append(next_tok.clone())  # CUDA graphs reuse their output buffer
+            next_tok = stopper.update(self._step(next_tok[:, None], position_ids, mask, cache).clone())
+            tokens.append(next_tok)  # cloned: CUDA graphs reuse their output buffer
         return torch.stack(tokens, dim=1)
+
+
+class ActionDecoding:
+    """The decoders of :class:`~prismatic.models.modeling_prismatic.OpenVLAForActionPrediction` (a mixin: ``self``
+    is the model): aligned prompts, the greedy loop, the compiled decoder and HF ``generate``."""
+
+    def _left_align(self, input_ids: torch.LongTensor, attention_mask: torch.Tensor | None
+                    ) -> tuple[torch.LongTensor, torch.Tensor]:
+        pad = self.config.pad_token_id if self.config.pad_token_id is not None else 0
+        return align_prompts(input_ids, attention_mask, self.config.space_token_id, pad)
+
+    @torch.inference_mode()
+    def greedy_action_tokens(
+        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
+        static_cache: bool = False, proprio: torch.FloatTensor | None = None, stop_id: int | None = None,
+    ) -> torch.LongTensor:
+        """Exactly ``n_tokens`` greedy tokens per row (up to ``n_tokens`` ending at ``stop_id`` when given): one
+        prefill, then a KV-cached argmax loop.
+
+        Expects *aligned* inputs, as :meth:`predict_action` passes them: each row's real tokens ending in the "▁"
+        token (SPEC §1), left-padded (:meth:`_left_align`). Raw processor output lacks the "▁" and gives different
+        tokens; call :meth:`predict_action` (``static_cache=True`` included) unless the inputs are aligned already.
+        This is ``generate(do_sample=False, max_new_tokens=n)`` without its per-step machinery (logits processors,
+        stopping criteria, input re-preparation); the ids are the same. ``static_cache`` preallocates the KV cache
+        for the whole sequence (fixed shapes, the precondition for compiling the decoder step).
+        """
+        return greedy_tokens(self, input_ids, attention_mask, pixel_values, n_tokens, static_cache, proprio, stop_id)
+
+    def compiled_decoder(self, max_prompt_tokens: int = DEFAULT_MAX_PROMPT_TOKENS) -> CompiledDecoder:
+        """The model's compiled vision backbone and decode step (built on first use, then kept)."""
+        decoder = self.__dict__.get("_compiled_decoder")
+        if decoder is None or decoder.max_prompt_tokens != max_prompt_tokens:
+            decoder = CompiledDecoder(self, max_prompt_tokens)
+            object.__setattr__(self, "_compiled_decoder", decoder)  # not a submodule: the state dict is unchanged
+        return decoder
+
+    @torch.inference_mode()
+    def generate_action_tokens(
+        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
+        stop_id: int | None = None, **generate_kwargs: Any,
+    ) -> torch.LongTensor:
+        """The same tokens through HF ``generate`` (for sampling or other generation options; ``proprio`` may be
+        among them): exactly ``n_tokens``, or up to ``n_tokens`` ending at ``stop_id`` (rows padded with it)."""
+        generate_kwargs = {"do_sample": False, **generate_kwargs}
+        length = {"min_new_tokens": n_tokens} if stop_id is None else {"eos_token_id": stop_id}
+        generated = self.generate(
+            input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, max_new_tokens=n_tokens,
+            pad_token_id=self.config.pad_token_id if stop_id is None else stop_id, **length, **generate_kwargs,
+        )
+        return generated[:, input_ids.shape[1]:]

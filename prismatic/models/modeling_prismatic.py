@@ -24,15 +24,17 @@ from transformers import initialization as init
 from transformers.cache_utils import Cache
 from transformers.modeling_outputs import ModelOutput
 
-from prismatic.models.action_heads import PARALLEL_HEADS, ActionHead, build_action_head, parallel_attention_mask
+from prismatic.models.action_heads import (HEADS_WITH_ACTION_DIM, PARALLEL_HEADS, ActionHead, build_action_head,
+                                          parallel_attention_mask)
 from prismatic.models.backbones.vision.featurizer import LayerScale, PrismaticVisionBackbone
 from prismatic.models.configuration_prismatic import OpenVLAConfig, PrismaticConfig
-from prismatic.models.decoding import DEFAULT_MAX_PROMPT_TOKENS, CompiledDecoder, align_prompts, greedy_tokens
+from prismatic.models.decoding import ActionDecoding
 from prismatic.models.policy_settings import WithPolicySettings
 from prismatic.models.precision import input_dtype
 from prismatic.models.projectors import ProprioProjector, build_projector
 from prismatic.models.sequence import first_attended_index, splice_patches
 from prismatic.vla.action_tokenizer import ActionTokenizer
+from prismatic.vla.fast_tokenizer import FastActionIds
 from prismatic.vla.normalization import normalize_proprio, resolve_unnorm_key, unnormalize_actions
 
 IGNORE_INDEX = -100
@@ -277,22 +279,22 @@ class PrismaticForConditionalGeneration(PrismaticPreTrainedModel, GenerationMixi
         return inputs
 
 
-class OpenVLAForActionPrediction(WithPolicySettings, PrismaticForConditionalGeneration):
+class OpenVLAForActionPrediction(WithPolicySettings, ActionDecoding, PrismaticForConditionalGeneration):
     """A Prismatic VLM whose last ``n_action_bins`` vocabulary ids are action bins (SPEC §2, §4)."""
 
     config_class = OpenVLAConfig
     config: OpenVLAConfig
 
     def __init__(self, config: OpenVLAConfig) -> None:
-        if config.action_head in PARALLEL_HEADS and not config.action_dim:
-            raise ValueError(f"action_head={config.action_head!r} needs action_dim (the placeholders per chunk step)")
+        if config.action_head in HEADS_WITH_ACTION_DIM and not config.action_dim:
+            raise ValueError(f"action_head={config.action_head!r} needs action_dim (the dimensions of a chunk step)")
         if config.action_head in PARALLEL_HEADS and config.text_config._attn_implementation == "flash_attention_2":
             raise ValueError(f"action_head={config.action_head!r} decodes with a 4-D bidirectional mask, which "
                              f"flash_attention_2 does not take: use attn_implementation sdpa or eager")
         super().__init__(config)
         self.norm_stats = config.norm_stats or {}
         # The action ids sit below the padded vocab: base vocab = padded size - pad_to_multiple_of (SPEC §1).
-        self.action_tokenizer = ActionTokenizer(self.base_vocab_size, n_bins=config.n_action_bins)
+        self._bins = ActionTokenizer(self.base_vocab_size, n_bins=config.n_action_bins)
         head = build_action_head(config.action_head, config.action_chunk, config.action_dim or 0,
                                  config.text_config.hidden_size, self.language_model.get_output_embeddings(),
                                  self.base_vocab_size - config.n_action_bins, config.n_action_bins,
@@ -303,6 +305,26 @@ class OpenVLAForActionPrediction(WithPolicySettings, PrismaticForConditionalGene
             self.proprio_projector = ProprioProjector(config.proprio_dim, config.text_config.hidden_size)
         if head is not None or config.proprio_dim:
             self.post_init()
+
+    @property
+    def action_tokenizer(self) -> ActionTokenizer | FastActionIds:
+        """Normalized actions <-> LLM ids: the 256 bins (SPEC §2), or the ``fast`` head's FAST ids, built from
+        ``config.fast_tokenizer`` (which the trainer sets once it has trained the tokenizer on the data)."""
+        if self.config.action_head != "fast":
+            return self._bins
+        data = self.config.fast_tokenizer
+        if data is None:
+            raise ValueError("this fast-head model has no FAST tokenizer in its config (config.fast_tokenizer): "
+                             "train it with the trainer (it fits one on the data) or load a checkpoint that has one")
+        cached = self.__dict__.get("_fast_ids")
+        if cached is None or cached[0] is not data:
+            cached = self.__dict__["_fast_ids"] = (data, FastActionIds.from_dict(data, self.base_vocab_size))
+        return cached[1]
+
+    @property
+    def eos_id(self) -> int:
+        """The LLM's EOS (Llama-2: 2), which ends every autoregressive target (SPEC §1)."""
+        return int(self.config.text_config.eos_token_id)
 
     @property
     def parallel(self) -> bool:
@@ -377,49 +399,6 @@ class OpenVLAForActionPrediction(WithPolicySettings, PrismaticForConditionalGene
         return unnormalize_actions(normalized, self.get_action_stats(unnorm_key))
 
     # === Inference ===
-    def _left_align(self, input_ids: torch.LongTensor, attention_mask: torch.Tensor | None
-                    ) -> tuple[torch.LongTensor, torch.Tensor]:
-        pad = self.config.pad_token_id if self.config.pad_token_id is not None else 0
-        return align_prompts(input_ids, attention_mask, self.config.space_token_id, pad)
-
-    @torch.inference_mode()
-    def greedy_action_tokens(
-        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
-        static_cache: bool = False, proprio: torch.FloatTensor | None = None,
-    ) -> torch.LongTensor:
-        """Exactly ``n_tokens`` greedy tokens per row: one prefill, then a KV-cached argmax loop.
-
-        Expects *aligned* inputs, as :meth:`predict_action` passes them: each row's real tokens ending in the "▁"
-        token (SPEC §1), left-padded (:meth:`_left_align`). Raw processor output lacks the "▁" and gives different
-        tokens; call :meth:`predict_action` (``static_cache=True`` included) unless the inputs are aligned already.
-        This is ``generate(do_sample=False, max_new_tokens=n)`` without its per-step machinery (logits processors,
-        stopping criteria, input re-preparation); the ids are the same. ``static_cache`` preallocates the KV cache
-        for the whole sequence (fixed shapes, the precondition for compiling the decoder step).
-        """
-        return greedy_tokens(self, input_ids, attention_mask, pixel_values, n_tokens, static_cache, proprio)
-
-    def compiled_decoder(self, max_prompt_tokens: int = DEFAULT_MAX_PROMPT_TOKENS) -> CompiledDecoder:
-        """The model's compiled vision backbone and decode step (built on first use, then kept)."""
-        decoder = self.__dict__.get("_compiled_decoder")
-        if decoder is None or decoder.max_prompt_tokens != max_prompt_tokens:
-            decoder = CompiledDecoder(self, max_prompt_tokens)
-            object.__setattr__(self, "_compiled_decoder", decoder)  # not a submodule: the state dict is unchanged
-        return decoder
-
-    @torch.inference_mode()
-    def generate_action_tokens(
-        self, input_ids: torch.LongTensor, attention_mask: torch.Tensor, pixel_values: torch.FloatTensor, n_tokens: int,
-        **generate_kwargs: Any,
-    ) -> torch.LongTensor:
-        """The same tokens through HF ``generate`` (for sampling or other generation options; ``proprio`` may be
-        among them)."""
-        generate_kwargs = {"do_sample": False, **generate_kwargs}
-        generated = self.generate(
-            input_ids=input_ids, attention_mask=attention_mask, pixel_values=pixel_values, max_new_tokens=n_tokens,
-            min_new_tokens=n_tokens, pad_token_id=self.config.pad_token_id, **generate_kwargs,
-        )
-        return generated[:, -n_tokens:]
-
     @torch.inference_mode()
     def predict_action(
         self,
@@ -463,20 +442,26 @@ class OpenVLAForActionPrediction(WithPolicySettings, PrismaticForConditionalGene
                 normalized = self.parallel_actions(ids, mask, pixel_values, proprio=state)
             actions = unnormalize_actions(normalized, self.get_action_stats(key))
         else:
+            # FAST: at most one id per DCT coefficient, then EOS, and the loop stops once every row has ended
+            fast = self.config.action_head == "fast"
+            n_tokens, stop = (chunk * action_dim + 1, self.eos_id) if fast else (chunk * action_dim, None)
             sampling = {k: v for k, v in generate_kwargs.items()
                         if not (k == "do_sample" and v is False) and k != "proprio"}
             if use_generate or sampling:
                 if static_cache or compile:
                     raise ValueError("static_cache=True and compile=True are the greedy decoder's; drop "
                                      "use_generate and sampling options, or those")
-                tokens = self.generate_action_tokens(ids, mask, pixel_values, chunk * action_dim, **generate_kwargs)
+                tokens = self.generate_action_tokens(ids, mask, pixel_values, n_tokens, stop_id=stop,
+                                                     **generate_kwargs)
             elif decoder is not None:
                 with self.vision_runner(decoder.vision):
-                    tokens = decoder.tokens(ids, mask, pixel_values, chunk * action_dim, proprio=state)
+                    tokens = decoder.tokens(ids, mask, pixel_values, n_tokens, proprio=state, stop_id=stop)
             else:
-                tokens = self.greedy_action_tokens(ids, mask, pixel_values, chunk * action_dim,
-                                                   static_cache=static_cache, proprio=state)
-            actions = self.decode_actions(tokens.cpu().numpy().reshape(-1, chunk, action_dim), key)
+                tokens = self.greedy_action_tokens(ids, mask, pixel_values, n_tokens, static_cache=static_cache,
+                                                   proprio=state, stop_id=stop)
+            tokens = tokens.cpu().numpy()
+            normalized = self.action_tokenizer.decode(tokens if fast else tokens.reshape(-1, chunk, action_dim))
+            actions = unnormalize_actions(normalized, self.get_action_stats(key))
         if chunk == 1:
             actions = actions[:, 0]  # the release's (B, D)
         return actions[0] if actions.shape[0] == 1 and input_ids.shape[0] == 1 else actions

@@ -15,14 +15,17 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
 import torch
 import torch.distributed as dist
 
 from prismatic.vla.action_tokenizer import ActionTokenizer
 from prismatic.vla.datasets.datasets import IGNORE_INDEX
+from prismatic.vla.fast_tokenizer import FastActionIds
 
-#: the columns of one row of sums (then, for chunks of K > 1 actions, the L1 sum of each chunk step)
-COLUMNS = ("loss_sum", "supervised", "action_tokens", "correct", "l1_sum", "samples")
+#: the columns of one row of sums (then, for chunks of K > 1 actions, the L1 sum of each chunk step); l1_count is
+#: the number of action elements in l1_sum (the action tokens, except for FAST, whose ids each stand for several)
+COLUMNS = ("loss_sum", "supervised", "action_tokens", "correct", "l1_sum", "samples", "l1_count")
 
 
 class ActionMetrics:
@@ -34,7 +37,9 @@ class ActionMetrics:
         self.index = {name: i for i, name in enumerate(self.names)}
         self.tok = action_tokenizer
         self.chunk = action_chunk
-        self.centers = torch.as_tensor(action_tokenizer.bin_centers, dtype=torch.float64, device=device)
+        self.fast = isinstance(action_tokenizer, FastActionIds)
+        if not self.fast:
+            self.centers = torch.as_tensor(action_tokenizer.bin_centers, dtype=torch.float64, device=device)
         steps = action_chunk if action_chunk > 1 else 0
         self.sums = torch.zeros(len(self.names) + 1, len(COLUMNS) + steps, dtype=torch.float64, device=device)
 
@@ -56,17 +61,35 @@ class ActionMetrics:
         preds = logits[:, :-1].argmax(dim=-1)
         gt = labels[:, 1:]
         mask = (gt > self.tok.action_token_begin_idx) & (gt < self.tok.vocab_size)
-        l1 = torch.where(mask, (self._decode(preds) - self._decode(gt)).abs(), 0.0)
+        if self.fast:
+            l1_sum, l1_count, per_step = self._fast_l1(preds, gt, mask)
+        else:
+            l1_sum = torch.where(mask, (self._decode(preds) - self._decode(gt)).abs(), 0.0).sum(1)
+            l1_count, per_step = mask.sum(1).double(), None
         self._accumulate(dataset_ids, (gt != IGNORE_INDEX).sum(1).double(), mask.sum(1).double(),
-                         ((preds == gt) & mask).sum(1).double(), l1.sum(1), None, loss_sum)
+                         ((preds == gt) & mask).sum(1).double(), l1_sum, per_step, loss_sum, l1_count)
+
+    def _fast_l1(self, preds: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """FAST: each row's teacher-forced ids at the target's positions and the target's own ids decoded to chunks
+        on the host (BPE is a host-side table), their L1 summed over the chunk's ``K x D`` elements."""
+        rows_pred, rows_gt = [], []
+        for p, g, m in zip(preds.cpu().numpy(), gt.cpu().numpy(), mask.cpu().numpy()):
+            rows_pred.append(self.tok.decode_one(p[m])[0])
+            rows_gt.append(self.tok.decode_one(g[m])[0])
+        err = torch.as_tensor(np.abs(np.stack(rows_pred) - np.stack(rows_gt)), dtype=torch.float64, device=gt.device)
+        count = torch.full((gt.shape[0],), float(err[0].numel()), dtype=torch.float64, device=gt.device)
+        return err.sum((1, 2)), count, err.sum(2) if self.chunk > 1 else None
 
     def _accumulate(self, dataset_ids: torch.Tensor, supervised: torch.Tensor, tokens: torch.Tensor,
                     correct: torch.Tensor, l1_sum: torch.Tensor, l1_per_step: torch.Tensor | None,
-                    loss_sum: torch.Tensor | None) -> None:
-        """Add per-sample sums ``[B]`` (and ``[B, K]`` step L1 sums) into their datasets' rows and the total."""
+                    loss_sum: torch.Tensor | None, l1_count: torch.Tensor | None = None) -> None:
+        """Add per-sample sums ``[B]`` (and ``[B, K]`` step L1 sums) into their datasets' rows and the total;
+        ``l1_count`` (the elements in ``l1_sum``) defaults to ``tokens``."""
         batch = supervised.shape[0]
         zeros = torch.zeros(batch, dtype=torch.float64, device=supervised.device)
-        columns = [zeros, supervised, tokens, correct, l1_sum, torch.ones_like(zeros)]
+        columns = [zeros, supervised, tokens, correct, l1_sum, torch.ones_like(zeros),
+                   tokens if l1_count is None else l1_count]
         if self.sums.shape[1] > len(COLUMNS):
             steps = l1_per_step if l1_per_step is not None else zeros[:, None].expand(batch, self.chunk)
             columns += list(steps.double().unbind(1))
@@ -113,20 +136,21 @@ class ActionMetrics:
         if across_ranks and dist.is_initialized() and dist.get_world_size() > 1:
             dist.all_reduce(sums, op=dist.ReduceOp.SUM)
         table = sums.tolist()  # the one host sync of the step
-        loss_sum, supervised, tokens, correct, l1, samples = table[-1][:len(COLUMNS)]
+        loss_sum, supervised, tokens, correct, l1, samples, l1_count = table[-1][:len(COLUMNS)]
         out: dict[str, float] = {"samples": samples}
         if supervised and loss_sum:
             out["loss"] = loss_sum / supervised
         if tokens:
-            out.update(action_accuracy=correct / tokens, l1_loss=l1 / tokens)
-            per_step_tokens = tokens / self.chunk
+            out.update(action_accuracy=correct / tokens, l1_loss=l1 / l1_count)
+            per_step_count = l1_count / self.chunk
             for k, step_sum in enumerate(table[-1][len(COLUMNS):]):
-                if step_sum:  # parallel heads: the L1 of chunk step k (later steps predict further ahead)
-                    out[f"l1_loss/step_{k}"] = step_sum / per_step_tokens
-        for name, (_, _, n_tok, n_correct, l1_sum, n_samples) in zip(self.names, (r[:len(COLUMNS)] for r in table)):
+                if step_sum:  # chunks: the L1 of chunk step k (later steps predict further ahead)
+                    out[f"l1_loss/step_{k}"] = step_sum / per_step_count
+        for name, (_, _, n_tok, n_correct, l1_sum, n_samples, n_l1) in zip(self.names,
+                                                                           (r[:len(COLUMNS)] for r in table)):
             if n_tok:
                 out[f"{name}/action_accuracy"] = n_correct / n_tok
-                out[f"{name}/l1_loss"] = l1_sum / n_tok
+                out[f"{name}/l1_loss"] = l1_sum / n_l1
                 out[f"{name}/samples"] = n_samples
         return out
 

@@ -25,7 +25,7 @@ from torch.distributed.checkpoint.state_dict import StateDictOptions, set_model_
 
 from prismatic.conf.models import ModelConfig
 from prismatic.conf.vla import VLAConfig
-from prismatic.models.action_heads import PARALLEL_HEADS, check_head
+from prismatic.models.action_heads import HEADS_WITH_ACTION_DIM, check_head
 from prismatic.models.checkpoint import STATISTICS_FILE, check_checkpoint_dir, load_checkpoint
 from prismatic.models.configuration_prismatic import OpenVLAConfig
 from prismatic.models.materialize import build_processor, build_tokenizer, build_vla, vla_config
@@ -89,7 +89,7 @@ def vla_fields(vla: VLAConfig) -> dict[str, Any]:
     if vla.proprio_dim < 0:
         raise ValueError(f"proprio_dim must be >= 0, got {vla.proprio_dim}")
     return {"action_head": vla.action_head, "action_chunk": vla.action_chunk,
-            "action_dim": vla.action_dim if vla.action_head in PARALLEL_HEADS else None,
+            "action_dim": vla.action_dim if vla.action_head in HEADS_WITH_ACTION_DIM else None,
             "num_images_in_input": len(views), "proprio_dim": vla.proprio_dim, "flow_steps": vla.flow_steps}
 
 

@@ -16,6 +16,7 @@ from prismatic.models.checkpoint import load_checkpoint, save_checkpoint
 from prismatic.models.materialize import build_vla
 from prismatic.training.checkpointing import CheckpointManager, SafeReader, safe_load
 from prismatic.training.ema import EMA_KEY
+from prismatic.training.fast_setup import run_fast_tokenizer
 from prismatic.training.model_init import (
     vla_fields,
     parse_dtype,
@@ -143,5 +144,7 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     stats = json.loads((run_dir / "dataset_statistics.json").read_text())
     model.norm_stats = {**model.norm_stats, **stats}
     model.config.norm_stats = model.norm_stats
+    if vla.action_head == "fast":  # the tokenizer the run fitted at start-up (training/fast_setup.py)
+        model.config.fast_tokenizer = run_fast_tokenizer(run_dir)
     settings = training_policy_settings(vla, int(model.config.image_sizes[0]), list(stats))
     return save_checkpoint(model.eval(), processor, out_dir, overwrite=overwrite, policy_settings=settings)

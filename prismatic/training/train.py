@@ -26,6 +26,7 @@ from prismatic.training import distributed, resharding
 from prismatic.training.checkpointing import CheckpointManager
 from prismatic.training.distributed import DistributedContext
 from prismatic.training.ema import EMA_KEY, WeightEMA
+from prismatic.training.fast_setup import prepare_fast_tokenizer
 from prismatic.training.fsdp import FSDPStrategy
 from prismatic.training.metrics import ActionMetrics, MetricsLogger
 from prismatic.training.model_init import build_quantized_model, build_sharded_model
@@ -160,24 +161,37 @@ def build_dataset(cfg: TrainConfig, vla: VLAConfig, action_tokenizer: Any, proce
     read its cache."""
 
     placeholder = processor.tokenizer.pad_token_id if vla.action_head in PARALLEL_HEADS else None
-
-    def make() -> RLDSDataset:
-        return RLDSDataset(
-            cfg.data_root_dir, vla.data_mix,
-            RLDSBatchTransform(action_tokenizer, processor.tokenizer, processor.image_processor.transform,
-                               image_keys=[f"image_{v}" for v in vla.camera_views], placeholder_id=placeholder,
-                               use_proprio=vla.proprio_dim > 0),
-            camera_views=tuple(vla.camera_views),
-            future_action_window_size=vla.action_chunk - 1,
-            resize_resolution=(image_size, image_size), shuffle_buffer_size=vla.shuffle_buffer_size, train=True,
-            image_aug=vla.image_aug, seed=cfg.seed, dataset_modules=cfg.dataset_modules,
-            traj_read_threads=cfg.data_threads, traj_transform_threads=cfg.data_threads,
-            frame_transform_threads=cfg.data_threads, prefetch=max(2, cfg.data_threads),
-        )
-
+    transform = RLDSBatchTransform(action_tokenizer, processor.tokenizer, processor.image_processor.transform,
+                                   image_keys=[f"image_{v}" for v in vla.camera_views], placeholder_id=placeholder,
+                                   use_proprio=vla.proprio_dim > 0)
     with distributed.main_first("its dataset statistics"):
-        dataset = make()
+        dataset = data_stream(cfg, vla, transform, image_size)
     return dataset
+
+
+def data_stream(cfg: TrainConfig, vla: VLAConfig, transform: Any, image_size: int, **overrides: Any) -> RLDSDataset:
+    """The run's RLDS stream through ``transform`` (raw samples when None); ``overrides`` for the FAST fit's."""
+    settings = {"shuffle_buffer_size": vla.shuffle_buffer_size, "traj_read_threads": cfg.data_threads,
+                "traj_transform_threads": cfg.data_threads, "frame_transform_threads": cfg.data_threads,
+                "prefetch": max(2, cfg.data_threads), **overrides}
+    return RLDSDataset(cfg.data_root_dir, vla.data_mix, transform, camera_views=tuple(vla.camera_views),
+                       future_action_window_size=vla.action_chunk - 1, resize_resolution=(image_size, image_size),
+                       train=True, image_aug=vla.image_aug, seed=cfg.seed, dataset_modules=cfg.dataset_modules,
+                       **settings)
+
+
+def fast_action_ids(cfg: TrainConfig, vla: VLAConfig, model: Any, run_dir: Path, ctx: DistributedContext) -> Any:
+    """The fast head's tokenizer (:mod:`prismatic.training.fast_setup`), put into the model's config."""
+    image_size = model.config.image_sizes[0]
+
+    def stream() -> RLDSDataset:  # rank 0 alone reads it, so it reads every rank's share
+        return data_stream(cfg, vla, None, image_size, rank=0, world_size=1,
+                           shuffle_buffer_size=min(vla.shuffle_buffer_size, 4 * vla.fast_fit_chunks))
+
+    ids = prepare_fast_tokenizer(vla, run_dir, cfg.resume, model.base_vocab_size, model.config.fast_tokenizer,
+                                 stream, ctx.is_main)
+    model.config.fast_tokenizer = ids.to_dict()
+    return ids
 
 
 def micro_batch_stream(dataset: RLDSDataset, vla: VLAConfig, processor: Any, metrics: ActionMetrics,
@@ -230,6 +244,8 @@ def train(cfg: TrainConfig) -> Path:
             vla, cfg.pretrained_checkpoint, cfg.tokenizer_path, lambda m: strategy.shard(m, ctx.device, ctx.world_size),
             ctx.device, ctx.is_main, pretrained)
     vla_model = model.get_base_model() if hasattr(model, "get_base_model") else model
+    if vla.action_head == "fast":
+        fast_action_ids(cfg, vla, vla_model, run_dir, ctx)
     dataset = build_dataset(cfg, vla, vla_model.action_tokenizer, processor, vla_model.config.image_sizes[0], ctx)
     check_proprio_dim(dataset.dataset_statistics, vla.proprio_dim)
     # what the checkpoint needs to act (crop, chunk, execute steps, ...): checked on every rank, before any step

@@ -150,6 +150,20 @@ class FastTokenizer:
                                     f"FastTokenizer.train on the dataset's chunks and save it with the checkpoint")
         return cls(FastConfig(**json.loads((d / CONFIG_FILE).read_text())), Tokenizer.from_file(str(d / BPE_FILE)))
 
+    def to_dict(self) -> dict:
+        """Settings and merges as one JSON-able dict: how the tokenizer travels inside a checkpoint's
+        ``config.json`` (``fast_tokenizer``), so every path that saves or loads a config carries it."""
+        return {"config": asdict(self.config), "bpe": json.loads(self._bpe.to_str())}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "FastTokenizer":
+        from tokenizers import Tokenizer
+
+        if not isinstance(data, dict) or not {"config", "bpe"} <= set(data):
+            raise ValueError("a FAST tokenizer dict has 'config' and 'bpe' (FastTokenizer.to_dict); this one has "
+                             f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
+        return cls(FastConfig(**data["config"]), Tokenizer.from_str(json.dumps(data["bpe"])))
+
     @property
     def vocab_size(self) -> int:
         """Ids in use (alphabet + merges; at most the configured ``vocab_size``)."""
@@ -168,3 +182,77 @@ def round_trip_error(tokenizer: FastTokenizer, chunks: Iterable[np.ndarray]) -> 
         lengths.append(len(ids))
     return {"mean_abs_error": float(np.mean(errors)), "max_abs_error": worst, "ids_per_chunk": float(np.mean(lengths))}
 
+
+
+# --- FAST ids in the LLM's vocabulary ----------------------------------------------------------------------------
+
+
+class FastActionIds:
+    """A trained :class:`FastTokenizer` mapped into the LLM's vocabulary the way the 256 bins are (SPEC §2): FAST
+    id ``f`` is LLM id ``V - 1 - f``, so ids ``V - n .. V - 1`` for ``n`` FAST ids in use, ``V`` the base
+    vocabulary (32000 for Llama-2). A chunk's target is ``[FAST ids..., EOS]``; decoding stops at the first id that
+    is not a FAST id (EOS, or anything else the model emits).
+
+    It has the interface the data transform, the metrics and the model use of
+    :class:`~prismatic.vla.action_tokenizer.ActionTokenizer` (``encode``, ``decode``, ``action_token_begin_idx``,
+    ``vocab_size``), except that a chunk's ids are a variable-length list.
+    """
+
+    def __init__(self, tokenizer: FastTokenizer, vocab_size: int, reserved: int = 3) -> None:
+        self.fast, self.vocab_size = tokenizer, int(vocab_size)
+        self.n_ids = tokenizer.vocab_size
+        if self.vocab_size - self.n_ids < reserved:
+            raise ValueError(f"{self.n_ids} FAST ids do not fit below the LLM's base vocabulary of {self.vocab_size} "
+                             f"with its first {reserved} (special) ids kept; train the FAST tokenizer with a smaller "
+                             f"vocab_size (--vla.fast_vocab_size)")
+        self.incomplete = 0  # decoded sequences that were not a whole chunk (see FastTokenizer.decode)
+
+    @property
+    def action_token_begin_idx(self) -> int:
+        """Ids strictly greater than this are FAST ids (``V - n - 1``, as the bins' ``V - 257``)."""
+        return self.vocab_size - self.n_ids - 1
+
+    @property
+    def chunk_shape(self) -> tuple[int, int]:
+        return self.fast.config.chunk, self.fast.config.action_dim
+
+    def is_action_token(self, token_ids: np.ndarray) -> np.ndarray:
+        token_ids = np.asarray(token_ids)
+        return (token_ids > self.action_token_begin_idx) & (token_ids < self.vocab_size)
+
+    def encode(self, chunk: np.ndarray) -> np.ndarray:
+        """A normalized chunk ``[K, D]`` -> its LLM ids, 1-D int64 (without the EOS that ends a target)."""
+        return self.vocab_size - 1 - np.asarray(self.fast.encode(chunk), dtype=np.int64)
+
+    def decode_one(self, token_ids: Iterable[int]) -> tuple[np.ndarray, bool]:
+        """One row of generated LLM ids -> ``(chunk [K, D], complete)``; reading stops at the first non-FAST id."""
+        fast_ids = []
+        for t in token_ids:
+            if not self.is_action_token(int(t)):
+                break
+            fast_ids.append(self.vocab_size - 1 - int(t))
+        chunk, complete = self.fast.decode(fast_ids)
+        return np.clip(chunk, -1.0, 1.0), complete and bool(fast_ids)
+
+    def decode(self, token_ids: np.ndarray) -> np.ndarray:
+        """Rows of generated ids ``[B, L]`` (or one row ``[L]``) -> normalized chunks ``[B, K, D]`` (``[K, D]``).
+        A row that is not a whole chunk decodes to the defined fallback of :meth:`FastTokenizer.decode` and is
+        counted in ``incomplete``; this never raises in the control loop."""
+        rows = np.asarray(token_ids)
+        single = rows.ndim == 1
+        chunks = []
+        for row in np.atleast_2d(rows):
+            chunk, complete = self.decode_one(row)
+            self.incomplete += not complete
+            chunks.append(chunk)
+        out = np.stack(chunks)
+        return out[0] if single else out
+
+    # --- travelling in config.json -------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return self.fast.to_dict()
+
+    @classmethod
+    def from_dict(cls, data: dict, vocab_size: int) -> "FastActionIds":
+        return cls(FastTokenizer.from_dict(data), vocab_size)

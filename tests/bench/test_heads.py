@@ -28,3 +28,11 @@ def test_every_head_is_timed_at_every_batch(precision: str, capsys) -> None:
     out = capsys.readouterr().out
     assert f"| {TINY} | {precision} | l1 | 4 | 2 |" in out and f"{TINY}, batch 2: actions/s relative to tokens" in out
 
+
+
+def test_the_fast_head_counts_the_passes_it_ran() -> None:
+    """FAST decodes one id per pass until EOS, capped at K x D + 1: the row counts the passes of the timed calls."""
+    rows = run_heads(TINY, ["fast"], 4, [1], iters=1, warmup=0, prompt_len=8, device=torch.device("cpu"),
+                     log=lambda *a, **k: None)
+    assert [(r.head, r.action_chunk) for r in rows] == [("fast", 4)]
+    assert 1 <= rows[0].llm_passes <= 4 * 7 + 1

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # script -> a flag its --help must show (vla_scripts/train.py is tested in tests/vla_scripts/test_train.py)
 HELP = {
     "scripts/bench_data.py": "--tiny-episodes",
+    "scripts/bench_fast.py": "--scales",
     "scripts/bench_inference.py": "--precisions",
     "scripts/bench_memory.py": "--check-tiny",
     "scripts/bench_train.py": "--batch-size",

@@ -35,3 +35,31 @@ def test_a_parallel_head_logs_the_l1_of_each_chunk_step() -> None:
         assert abs(out[f"l1_loss/step_{k}"] - abs(err - centre)) < 1e-6
     assert abs(out["l1_loss"] - np.mean([abs(e - centre) for e in (0.1, 0.2, 0.3)])) < 1e-6
     assert out["a/samples"] == 1 and out["b/samples"] == 1
+
+
+def test_fast_ids_count_accuracy_per_id_and_l1_per_action_element() -> None:
+    """FAST: accuracy over the target's FAST ids; L1 between the teacher-forced prediction's decoded chunk and the
+    target's, per element of the K x D chunk (one FAST id stands for several elements)."""
+    from prismatic.training.metrics import ActionMetrics
+    from prismatic.vla.fast_tokenizer import FastActionIds, FastTokenizer
+
+    rng = np.random.default_rng(0)
+    chunks = [np.clip(rng.normal(0, 0.3, (2, 3)), -1, 1) for _ in range(200)]
+    ids = FastActionIds(FastTokenizer.train(chunks, 2, 3, vocab_size=120), 1280)
+    target, other = chunks[0], chunks[1]
+    tgt, alt = ids.encode(target).tolist(), ids.encode(other).tolist()
+    n = len(tgt)
+    labels = torch.tensor([[-100, -100] + tgt + [2]])
+    right = torch.tensor([[0] + tgt + [2, 0]])  # position t predicts label t + 1
+    wrong = torch.tensor([[0] + (alt + tgt)[:n] + [2, 0]])
+    metrics = ActionMetrics(["a"], ids, torch.device("cpu"), action_chunk=2)
+    metrics.add(torch.nn.functional.one_hot(right, 1344).float(), labels, torch.tensor([0]))
+    out = metrics.reduce(across_ranks=False)
+    assert out["action_accuracy"] == 1.0 and out["l1_loss"] == 0.0
+    metrics.add(torch.nn.functional.one_hot(wrong, 1344).float(), labels, torch.tensor([0]))
+    out = metrics.reduce(across_ranks=False)
+    decoded = ids.decode_one(np.array((alt + tgt)[:n]))[0]
+    expected = np.abs(decoded - ids.decode_one(np.array(tgt))[0])
+    assert abs(out["l1_loss"] - expected.mean()) < 1e-9
+    assert abs(out["l1_loss/step_1"] - expected[1].mean()) < 1e-9
+    assert out["action_accuracy"] == np.mean(np.array((alt + tgt)[:n]) == np.array(tgt))

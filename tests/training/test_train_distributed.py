@@ -397,6 +397,38 @@ def test_the_flow_head_resumes_exactly_on_two_ranks(stage, mix, rng) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("stage", ["full", "lora"])
+def test_the_fast_head_resumes_exactly_on_two_ranks(stage, mix, rng) -> None:
+    """The FAST head (2-step chunks) on the mixture with accumulation 2, full and LoRA: rank 0 fits the tokenizer on
+    the stream and the other rank reads it; 3 steps + resume (which reads the run's tokenizer, not a new fit) == 6
+    straight; the export carries the tokenizer in config.json and acts with [K, D] chunks."""
+    data, root = mix
+    head = ["--vla.action_head", "fast", "--vla.action_chunk", "2", "--vla.fast_vocab_size", "256",
+            "--vla.fast_fit_chunks", "64", "--vla.stage", stage, "--vla.lora_rank", "4", "--dataset_modules",
+            f"[{root / 'killer.py'}]"]
+    ok(torchrun(data, root / "runs", f"fast-{stage}-straight", "--vla.max_steps", "6", *head))
+    ok(torchrun(data, root / "runs", f"fast-{stage}-resumed", "--vla.max_steps", "6", "--stop_after_step", "3", *head))
+    fitted = root / "runs" / f"fast-{stage}-resumed" / "fast_bpe.json"
+    before = (fitted.read_bytes(), fitted.stat().st_mtime_ns)
+    ok(torchrun(data, root / "runs", f"fast-{stage}-resumed", "--vla.max_steps", "6", "--resume", "true", *head))
+    assert (fitted.read_bytes(), fitted.stat().st_mtime_ns) == before
+    a, b = metrics(root / "runs" / f"fast-{stage}-straight"), metrics(root / "runs" / f"fast-{stage}-resumed")
+    assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
+    assert all("bridge_orig/l1_loss" in r or "fractal20220817_data/l1_loss" in r for r in b)
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
+    from prismatic.models.checkpoint import load_checkpoint
+    from prismatic.vla.fast_tokenizer import FastTokenizer
+    from prismatic.vla.prompting import vla_prompt
+
+    model, processor = load_checkpoint(root / "runs" / f"fast-{stage}-straight" / "hf", dtype=torch.float32)
+    saved = FastTokenizer.load(root / "runs" / f"fast-{stage}-straight").to_dict()
+    assert model.config.action_head == "fast" and model.config.fast_tokenizer == saved
+    image = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    action = model.predict_action(**processor(vla_prompt("pick"), image), unnorm_key="bridge_orig")
+    assert action.shape == (2, 7) and np.isfinite(action).all()
+
+
+@pytest.mark.slow
 def test_tokens_parallel_with_two_views_and_the_state_resumes_exactly_on_two_ranks(mix, rng) -> None:
     """The tokens-parallel head with a second camera (Bridge's image_1; Fractal has none, so its view is blank) and
     the 8-D state on the mixture, accumulation 2: 3 steps + resume == 6 straight, and the export acts on both."""

@@ -36,7 +36,7 @@ def rows(run: Path) -> list[dict]:
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
-@pytest.mark.parametrize(("head", "stage"), [("tokens", "full"), ("tokens-parallel", "full"), ("l1", "full"),
+@pytest.mark.parametrize(("head", "stage"), [("tokens", "full"), ("fast", "full"), ("tokens-parallel", "full"), ("l1", "full"),
                                              ("l1", "lora")])
 def test_each_head_trains_exports_and_predicts_chunks(head, stage, data, tmp_path, rng) -> None:
     from transformers import AutoModelForImageTextToText, AutoProcessor
@@ -44,7 +44,7 @@ def test_each_head_trains_exports_and_predicts_chunks(head, stage, data, tmp_pat
     import prismatic  # noqa: F401
 
     run = train(cfg(data, tmp_path, head, action_head=head, action_chunk=CHUNK, stage=stage, lora_rank=4,
-                    max_steps=3))
+                    max_steps=3, fast_vocab_size=256, fast_fit_chunks=64))
     assert [r["step"] for r in rows(run)] == [1, 2, 3]
     assert all(np.isfinite(r["loss"]) and "l1_loss" in r and "bridge_orig/l1_loss" in r for r in rows(run))
     model = AutoModelForImageTextToText.from_pretrained(run / "hf")

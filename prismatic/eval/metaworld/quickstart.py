@@ -1,7 +1,7 @@
 """The main job on its embedded tiny default: a tiny VLA learns Meta-World tasks from pixels and language.
 
     python vla_scripts/quickstart.py [--out quickstart_out] [--serve | --policy-url URL] [--quick] [--seed S]
-        [--head tokens|tokens-parallel|l1 --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
+        [--head tokens|fast|tokens-parallel|l1|flow --action-chunk K --execute-steps E] [--[no-]wrist] [--[no-]proprio] [--image-aug]
         [--episodes-per-task N] [--task-episodes TASK=N ...] [--action-noise SIGMA]
 
 1. collects demonstrations with Meta-World's scripted experts (randomized training goals) and writes them as an
