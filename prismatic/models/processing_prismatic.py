@@ -64,7 +64,16 @@ def normalized_chw(image: Image.Image, mean: Sequence[float], std: Sequence[floa
     this runs per frame beside tf.data's threads, and with two torch threads on a busy 2-core CPU OpenMP's waits made
     it 3-20x slower per frame (docs/benchmarks.md). The operations and their float32 rounding are torchvision's.
     """
-    pixels = np.asarray(image, dtype=np.float32) / np.float32(255)
+    return normalized_from_unit(unit_pixels(image), mean, std)
+
+
+def unit_pixels(image: Image.Image) -> np.ndarray:
+    """``TVF.to_tensor``'s values, ``[H, W, 3]`` float32 in [0, 1] (shared by towers that see the same image)."""
+    return np.asarray(image, dtype=np.float32) / np.float32(255)
+
+
+def normalized_from_unit(pixels: np.ndarray, mean: Sequence[float], std: Sequence[float]) -> np.ndarray:
+    """``TVF.normalize`` of :func:`unit_pixels`' output, as a float32 ``[3, H, W]`` array."""
     pixels = (pixels - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
     return np.ascontiguousarray(pixels.transpose(2, 0, 1))
 
@@ -146,16 +155,21 @@ class PrismaticImageProcessor(BaseImageProcessor):
         if self.tvf_do_letterbox:
             image = letterbox_pad(image, self.tvf_letterbox_fill)
         views = []
+        # the fused towers usually resize and crop alike (DINOv2 and SigLIP at 224): that work is done once, and
+        # only the normalization differs (the values are the same as doing it per tower)
+        shared: dict[str, np.ndarray] = {}
         for resize, crop, norm in zip(self.tvf_resize_params, self.tvf_crop_params, self.tvf_normalize_params):
-            resize = dict(resize)
-            interpolation = resize.pop("interpolation", 3)
-            if isinstance(interpolation, int):
-                interpolation = PIL_TO_TV_INTERPOLATION[interpolation]
-            size = resize.pop("size")
-            img = TVF.resize(image, size=list(size) if isinstance(size, (list, tuple)) else size,
-                             interpolation=interpolation, **resize)
-            img = TVF.center_crop(img, output_size=list(crop["output_size"]))
-            views.append(normalized_chw(img, norm["mean"], norm["std"]))
+            key = repr((sorted(resize.items()), crop["output_size"]))
+            if key not in shared:
+                resize = dict(resize)
+                interpolation = resize.pop("interpolation", 3)
+                if isinstance(interpolation, int):
+                    interpolation = PIL_TO_TV_INTERPOLATION[interpolation]
+                size = resize.pop("size")
+                img = TVF.resize(image, size=list(size) if isinstance(size, (list, tuple)) else size,
+                                 interpolation=interpolation, **resize)
+                shared[key] = unit_pixels(TVF.center_crop(img, output_size=list(crop["output_size"])))
+            views.append(normalized_from_unit(shared[key], norm["mean"], norm["std"]))
         return torch.from_numpy(np.concatenate(views, axis=0))
 
     def __call__(self, images: Any, return_tensors: str | None = "pt", **kwargs: Any) -> BatchFeature:

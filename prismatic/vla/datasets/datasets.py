@@ -95,13 +95,19 @@ class RLDSBatchTransform:
         if base_tokenizer.eos_token_id is None:
             raise ValueError("the tokenizer has no EOS token")
         self.eos_id = int(base_tokenizer.eos_token_id)
+        self._prompt_cache: dict[str, list[int]] = {}
 
     def prompt_ids(self, instruction: str) -> list[int]:
-        """``tokenizer(prompt).input_ids``: BOS first, no EOS."""
-        ids = list(self.base_tokenizer(self.prompt_fn(instruction)).input_ids)
-        if ids and ids[-1] == self.eos_id:
-            ids = ids[:-1]
-        return ids
+        """``tokenizer(prompt).input_ids``: BOS first, no EOS. Remembered per instruction (a dataset repeats a few
+        instructions over thousands of frames; the tokenizer call was a twentieth of a CPU batch's making)."""
+        cached = self._prompt_cache.get(instruction)
+        if cached is None:
+            cached = list(self.base_tokenizer(self.prompt_fn(instruction)).input_ids)
+            if cached and cached[-1] == self.eos_id:
+                cached = cached[:-1]
+            if len(self._prompt_cache) < PROMPT_CACHE_SIZE:
+                self._prompt_cache[instruction] = cached
+        return list(cached)
 
     def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:
         obs = sample["observation"]
@@ -136,6 +142,10 @@ class RLDSBatchTransform:
         out["input_ids"] = torch.tensor(input_ids, dtype=torch.long)
         out["labels"] = torch.tensor(labels, dtype=torch.long)
         return out
+
+
+#: distinct instructions whose prompt ids a transform remembers (OXE has ~100k; beyond this they are re-tokenized)
+PROMPT_CACHE_SIZE = 65_536
 
 
 @dataclasses.dataclass

@@ -57,6 +57,28 @@ def test_batch_transform_builds_prompt_action_tokens_and_labels(
     assert (out_chunk["labels"] != IGNORE_INDEX).sum() == 15
 
 
+def test_the_prompt_is_tokenized_once_per_instruction(tiny_tokenizer: Any, simple_image_transform: Any) -> None:
+    calls = []
+
+    class Counting:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(tiny_tokenizer, name)
+
+        def __call__(self, text: str) -> Any:
+            calls.append(text)
+            return tiny_tokenizer(text)
+
+    transform = RLDSBatchTransform(ActionTokenizer(tiny_tokenizer.vocab_size), Counting(), simple_image_transform)
+    action = np.zeros(7)
+    transform(_sample(action))
+    transform.prompt_ids("Pick up the Red block")[0] = -1  # a caller's change to its ids does not reach the cache
+    again = transform(_sample(action))["input_ids"].tolist()
+    other = transform(_sample(action, b"open the drawer"))["input_ids"].tolist()
+    assert len(calls) == 2 and again[0] == tiny_tokenizer.bos_token_id and other != again
+    assert again == RLDSBatchTransform(ActionTokenizer(tiny_tokenizer.vocab_size), tiny_tokenizer,
+                                       simple_image_transform)(_sample(action))["input_ids"].tolist()
+
+
 def test_collator_pads_right_and_left(tiny_tokenizer: Any, simple_image_transform: Any) -> None:
     transform = RLDSBatchTransform(ActionTokenizer(tiny_tokenizer.vocab_size), tiny_tokenizer, simple_image_transform)
     a = transform(_sample(np.zeros(7), b"go"))
