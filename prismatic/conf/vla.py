@@ -32,6 +32,8 @@ class VLAConfig(NamedChoices, ChoiceRegistry):
     action_head: str = "tokens"
     #: the flow head's Euler steps at inference (saved in the checkpoint's config)
     flow_steps: int = 10
+    #: what the flow head reads: slots (the placeholders' final states) | prefix (cross-attention to the prefix's)
+    flow_context: str = "slots"
     #: the fast head's tokenizer, trained at start-up on the first `fast_fit_chunks` normalized chunks of the
     #: mixture: DCT scale (pi0-FAST's 10) and FAST ids (the reference's 1024; they take the LLM's last ids)
     fast_scale: float = 10.0

@@ -46,6 +46,12 @@ HEADS_WITH_ACTION_DIM = (*PARALLEL_HEADS, "fast")
 CONTINUOUS_HEADS = ("l1", "flow")
 #: integration steps of the flow head at inference (pi0's 10)
 DEFAULT_FLOW_STEPS = 10
+#: what the flow head is conditioned on: the placeholders' final states (``slots``), or the prefix's (image patches,
+#: state and prompt) read through a cross-attention from one learned query per chunk step (``prefix``)
+FLOW_CONTEXTS = ("slots", "prefix")
+#: ``(states [B, L, H], mask [B, L])``: the final hidden states of the whole sequence, mask True on the prefix's real
+#: positions (not the placeholders, not padding); what a head may read besides the slots
+Context = tuple[torch.Tensor, torch.Tensor]
 
 
 def check_head(name: str) -> str:
@@ -83,12 +89,12 @@ class ActionHead(nn.Module):
         self.chunk, self.action_dim = chunk, action_dim
         self.queries = nn.Parameter(torch.randn(chunk * action_dim, hidden_size) * 0.02)
 
-    def loss(self, hidden: torch.Tensor, targets: dict[str, torch.Tensor], num_items: torch.Tensor | None
-             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def loss(self, hidden: torch.Tensor, targets: dict[str, torch.Tensor], num_items: torch.Tensor | None,
+             context: Context | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Summed loss over the batch divided by ``num_items`` (mean when None), and outputs for metrics."""
         raise NotImplementedError
 
-    def predict(self, hidden: torch.Tensor) -> dict[str, torch.Tensor]:
+    def predict(self, hidden: torch.Tensor, context: Context | None = None) -> dict[str, torch.Tensor]:
         """``{"tokens": [B, K, D]}`` or ``{"actions": [B, K, D]}`` (normalized)."""
         raise NotImplementedError
 
@@ -105,13 +111,13 @@ class ParallelTokenHead(ActionHead):
     def logits(self, hidden: torch.Tensor) -> torch.Tensor:
         return self._lm_head[0](hidden)
 
-    def loss(self, hidden, targets, num_items):
+    def loss(self, hidden, targets, num_items, context=None):
         logits = self.logits(hidden).float()
         labels = targets["labels"]
         loss = F.cross_entropy(logits.flatten(0, 1), labels.flatten(), reduction="sum")
         return loss / (num_items if num_items is not None else labels.numel()), {"logits": logits}
 
-    def predict(self, hidden):
+    def predict(self, hidden, context=None):
         bins = self.logits(hidden)[..., self.first:self.first + self.n]
         tokens = bins.argmax(dim=-1) + self.first
         return {"tokens": tokens.view(hidden.shape[0], self.chunk, self.action_dim)}
@@ -139,13 +145,13 @@ class L1RegressionHead(ActionHead):
         steps = hidden.reshape(hidden.shape[0], self.chunk, self.action_dim * hidden.shape[-1])
         return self.mlp(steps.to(input_dtype(self.mlp))).float()
 
-    def loss(self, hidden, targets, num_items):
+    def loss(self, hidden, targets, num_items, context=None):
         pred = self._actions(hidden)
         target = targets["actions"].view_as(pred).float()
         loss = (pred - target).abs().sum()
         return loss / (num_items if num_items is not None else target.numel()), {"actions": pred}
 
-    def predict(self, hidden):
+    def predict(self, hidden, context=None):
         return {"actions": self._actions(hidden).clamp(-1, 1)}
 
 
@@ -160,16 +166,29 @@ class FlowMatchingHead(ActionHead):
     to ``t = 0``; the VLM runs once, each step only this MLP. Its noise comes from a generator seeded with
     ``seed``, the same for every row of a batch, so a query's chunk is a function of its inputs alone (a deterministic
 policy, as the other heads are).
+
+    With ``context="prefix"`` the step's conditioning vector is read from the prefix instead (pi0's action expert
+    attends to the VLM's prefix): one learned query per chunk step cross-attends to the final states of the image
+    patches, the state and the prompt (LayerNorm + Linear to ``W``, ``W / 64`` heads); the placeholders stay in the
+    sequence, so the two contexts cost one VLM pass alike and differ only in what the field reads.
     """
 
     def __init__(self, chunk: int, action_dim: int, hidden_size: int, steps: int = DEFAULT_FLOW_STEPS,
-                 width: int | None = None, depth: int = 2, seed: int = 0) -> None:
+                 width: int | None = None, depth: int = 2, seed: int = 0, context: str = "slots") -> None:
         super().__init__(chunk, action_dim, hidden_size)
         if steps < 1:
             raise ValueError(f"flow_steps must be >= 1, got {steps}")
+        if context not in FLOW_CONTEXTS:
+            raise ValueError(f"unknown flow_context {context!r}; choose one of {FLOW_CONTEXTS}")
         width = width or hidden_size
-        self.steps, self.seed, self.width = steps, seed, width
-        self.condition = nn.Sequential(nn.LayerNorm(action_dim * hidden_size), nn.Linear(action_dim * hidden_size, width))
+        self.steps, self.seed, self.width, self.context = steps, seed, width, context
+        if context == "slots":
+            self.condition = nn.Sequential(nn.LayerNorm(action_dim * hidden_size),
+                                           nn.Linear(action_dim * hidden_size, width))
+        else:
+            self.step_queries = nn.Parameter(torch.randn(chunk, width) * 0.02)
+            self.prefix = nn.Sequential(nn.LayerNorm(hidden_size), nn.Linear(hidden_size, width))
+            self.cross = nn.MultiheadAttention(width, max(1, width // 64), batch_first=True)
         self.noisy_actions = nn.Linear(action_dim, width)
         self.time = nn.Sequential(nn.Linear(width, width), nn.GELU(), nn.Linear(width, width))
         layers: list[nn.Module] = [nn.GELU()]
@@ -187,10 +206,19 @@ policy, as the other heads are).
         features = torch.cat([angles.sin(), angles.cos()], dim=-1)
         return F.pad(features, (0, self.width - 2 * half))
 
-    def conditions(self, hidden: torch.Tensor) -> torch.Tensor:
-        """The placeholders' states ``[B, K x D, H]`` -> one conditioning vector per chunk step ``[B, K, W]``."""
-        steps = hidden.reshape(hidden.shape[0], self.chunk, self.action_dim * hidden.shape[-1])
-        return self.condition(steps.to(input_dtype(self.condition)))
+    def conditions(self, hidden: torch.Tensor, context: Context | None = None) -> torch.Tensor:
+        """One conditioning vector per chunk step ``[B, K, W]``: from the placeholders' states ``[B, K x D, H]``, or
+        (``prefix``) read from ``context`` by the steps' queries."""
+        if self.context == "slots":
+            steps = hidden.reshape(hidden.shape[0], self.chunk, self.action_dim * hidden.shape[-1])
+            return self.condition(steps.to(input_dtype(self.condition)))
+        if context is None:
+            raise ValueError("the prefix-conditioned flow head needs the sequence's states (context)")
+        states, mask = context
+        keys = self.prefix(states.to(input_dtype(self.prefix)))
+        queries = self.step_queries.to(keys.dtype)[None].expand(states.shape[0], -1, -1)
+        read, _ = self.cross(queries, keys, keys, key_padding_mask=~mask.bool(), need_weights=False)
+        return read
 
     def velocity(self, conditions: torch.Tensor, x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """The velocity ``[B, K, D]`` at noisy chunks ``x`` ``[B, K, D]`` and times ``t`` ``[B]``."""
@@ -198,8 +226,8 @@ policy, as the other heads are).
         time = self.time(self._time_features(t).to(dtype))[:, None]
         return self.mlp(conditions + self.noisy_actions(x.to(dtype)) + time).float()
 
-    def loss(self, hidden, targets, num_items):
-        conditions = self.conditions(hidden)
+    def loss(self, hidden, targets, num_items, context=None):
+        conditions = self.conditions(hidden, context)
         target = targets["actions"].view(hidden.shape[0], self.chunk, self.action_dim).float()
         noise = torch.randn_like(target)
         beta = torch.distributions.Beta(torch.tensor(1.5, device=target.device), torch.tensor(1.0, device=target.device))
@@ -211,8 +239,8 @@ policy, as the other heads are).
         estimate = (x - t[:, None, None] * v).detach()
         return loss / (num_items if num_items is not None else target.numel()), {"actions": estimate}
 
-    def predict(self, hidden):
-        conditions = self.conditions(hidden)
+    def predict(self, hidden, context=None):
+        conditions = self.conditions(hidden, context)
         # one draw shared by every row: a row's chunk does not depend on the batch it is queried in
         generator = torch.Generator(device=hidden.device).manual_seed(self.seed)
         x = torch.randn(1, self.chunk, self.action_dim, generator=generator, device=hidden.device)
@@ -225,8 +253,8 @@ policy, as the other heads are).
 
 
 def build_action_head(name: str, chunk: int, action_dim: int, hidden_size: int, lm_head: Callable | None,
-                      first_action_id: int, n_action_ids: int, flow_steps: int = DEFAULT_FLOW_STEPS
-                      ) -> ActionHead | None:
+                      first_action_id: int, n_action_ids: int, flow_steps: int = DEFAULT_FLOW_STEPS,
+                      flow_context: str = "slots") -> ActionHead | None:
     """The head module of ``name`` (None for the autoregressive ``tokens`` and ``fast``: the LM head decodes)."""
     check_head(name)
     if name in AUTOREGRESSIVE_HEADS:
@@ -234,6 +262,6 @@ def build_action_head(name: str, chunk: int, action_dim: int, hidden_size: int, 
     if name == "tokens-parallel":
         return ParallelTokenHead(chunk, action_dim, hidden_size, lm_head, first_action_id, n_action_ids)
     if name == "flow":
-        return FlowMatchingHead(chunk, action_dim, hidden_size, steps=flow_steps)
+        return FlowMatchingHead(chunk, action_dim, hidden_size, steps=flow_steps, context=flow_context)
     return L1RegressionHead(chunk, action_dim, hidden_size)
 

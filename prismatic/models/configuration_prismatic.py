@@ -92,6 +92,8 @@ class OpenVLAConfig(PrismaticConfig):
     action_head: str = "tokens"
     #: the flow head's integration steps at inference (pi0's 10; a released config without it loads with 10)
     flow_steps: int = 10
+    #: what the flow head reads: the placeholders' states (slots) or the prefix through cross-attention (prefix)
+    flow_context: str = "slots"
     #: the ``fast`` head's trained tokenizer (prismatic.vla.fast_tokenizer.FastTokenizer.to_dict: settings and BPE
     #: merges, tens of kB), kept in config.json so every path that saves or loads a config carries it
     fast_tokenizer: dict[str, Any] | None = None

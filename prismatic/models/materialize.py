@@ -19,7 +19,7 @@ LLAMA_SPACE_TOKEN_ID = 29871
 def vla_config(
     model_cfg: ModelConfig, norm_stats: dict[str, Any] | None = None, tokenizer: Any = None, pad_to_multiple_of: int = 64,
     action_head: str = "tokens", action_chunk: int = 1, action_dim: int | None = None, num_images_in_input: int = 1,
-    proprio_dim: int = 0, flow_steps: int = 10,
+    proprio_dim: int = 0, flow_steps: int = 10, flow_context: str = "slots",
 ) -> OpenVLAConfig:
     """The ``OpenVLAConfig`` of a named model with an action head (``prismatic.models.action_heads``). Vocabulary
     sizes come from ``tokenizer`` when given, else from the LLM spec (so a 7B model can be built on ``meta`` without
@@ -52,6 +52,7 @@ def vla_config(
         num_images_in_input=num_images_in_input,
         proprio_dim=proprio_dim,
         flow_steps=flow_steps,
+        flow_context=flow_context,
     )
 
 

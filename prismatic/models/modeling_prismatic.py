@@ -298,7 +298,8 @@ class OpenVLAForActionPrediction(WithPolicySettings, ActionDecoding, PrismaticFo
         head = build_action_head(config.action_head, config.action_chunk, config.action_dim or 0,
                                  config.text_config.hidden_size, self.language_model.get_output_embeddings(),
                                  self.base_vocab_size - config.n_action_bins, config.n_action_bins,
-                                 flow_steps=getattr(config, "flow_steps", 10))
+                                 flow_steps=getattr(config, "flow_steps", 10),
+                                 flow_context=getattr(config, "flow_context", "slots"))
         if head is not None:
             self.action_head = head
         if config.proprio_dim:
@@ -370,12 +371,13 @@ class OpenVLAForActionPrediction(WithPolicySettings, ActionDecoding, PrismaticFo
         out = self.language_model.model(inputs_embeds=mm_embeds, attention_mask=mask4d, position_ids=position_ids)
         hidden = out.last_hidden_state[positions].view(batch, n_actions, -1)
         loss, outputs, action_labels = None, None, None
+        context = (out.last_hidden_state, mm_mask.bool() & ~positions)  # the prefix's states, for heads that read it
         if labels is not None:
             action_labels = labels[text_actions].view(batch, n_actions)
             loss, outputs = self.action_head.loss(hidden, {"labels": action_labels, "actions": actions},
-                                                  num_items_in_batch)
+                                                  num_items_in_batch, context=context)
         else:
-            outputs = self.action_head.predict(hidden)
+            outputs = self.action_head.predict(hidden, context=context)
         return PrismaticCausalLMOutputWithPast(loss=loss, attention_mask=mm_mask, action_outputs=outputs,
                                                action_labels=action_labels)
 

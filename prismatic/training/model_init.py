@@ -90,7 +90,8 @@ def vla_fields(vla: VLAConfig) -> dict[str, Any]:
         raise ValueError(f"proprio_dim must be >= 0, got {vla.proprio_dim}")
     return {"action_head": vla.action_head, "action_chunk": vla.action_chunk,
             "action_dim": vla.action_dim if vla.action_head in HEADS_WITH_ACTION_DIM else None,
-            "num_images_in_input": len(views), "proprio_dim": vla.proprio_dim, "flow_steps": vla.flow_steps}
+            "num_images_in_input": len(views), "proprio_dim": vla.proprio_dim, "flow_steps": vla.flow_steps,
+            "flow_context": vla.flow_context}
 
 
 def starting_weights(vla: VLAConfig, pretrained_checkpoint: Path | None, config: OpenVLAConfig,

@@ -3,6 +3,7 @@ takes the configured steps from seeded noise, and trained on one sample it integ
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from prismatic.models.action_heads import FlowMatchingHead
@@ -80,3 +81,43 @@ def test_trained_on_one_sample_it_integrates_to_that_chunk() -> None:
     assert error < 0.1, error
     start = FlowMatchingHead(K, D, H, steps=10, width=32).predict(hidden)["actions"]
     assert (start.view(1, -1) - target).abs().max().item() > 3 * error  # an untrained field does not get there
+
+
+def _prefix_head() -> FlowMatchingHead:
+    torch.manual_seed(0)
+    return FlowMatchingHead(K, D, H, steps=10, width=32, context="prefix")
+
+
+def test_the_prefix_head_reads_the_prefix_not_the_slots_nor_the_masked_positions() -> None:
+    head = _prefix_head()
+    states, mask = torch.randn(2, 9, H), torch.ones(2, 9, dtype=torch.bool)
+    mask[:, -3:] = False  # e.g. the placeholders and padding
+    hidden = torch.randn(2, K * D, H)
+    first = head.predict(hidden, (states, mask))["actions"]
+    torch.testing.assert_close(head.predict(torch.randn_like(hidden), (states, mask))["actions"], first)
+    moved = states.clone()
+    moved[:, -3:] = torch.randn(2, 3, H) * 3  # not a constant shift: the LayerNorm would remove that
+    torch.testing.assert_close(head.predict(hidden, (moved, mask))["actions"], first)
+    moved[:, 0] = torch.randn(2, H) * 3
+    assert not torch.allclose(head.predict(hidden, (moved, mask))["actions"], first)
+    with pytest.raises(ValueError, match="context"):
+        head.predict(hidden)
+    with pytest.raises(ValueError, match="flow_context"):
+        FlowMatchingHead(K, D, H, context="patches")
+
+
+def test_the_prefix_head_trained_on_one_sample_integrates_to_that_chunk() -> None:
+    head = _prefix_head()
+    context = (torch.randn(1, 9, H), torch.ones(1, 9, dtype=torch.bool))
+    hidden = torch.randn(1, K * D, H)
+    target = torch.linspace(-0.8, 0.8, K * D)[None]
+    optimizer = torch.optim.Adam(head.parameters(), lr=3e-3)
+    wide = (context[0].expand(64, -1, -1), context[1].expand(64, -1))
+    for _ in range(600):
+        loss, _ = head.loss(hidden.expand(64, -1, -1), {"actions": target.expand(64, -1)}, None, context=wide)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        chunk = head.predict(hidden, context)["actions"]
+    assert (chunk.view(1, -1) - target).abs().max().item() < 0.1

@@ -372,25 +372,28 @@ def test_bf16_mixed_precision_on_two_ranks_resumes_exactly(mix) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stage", ["full", "lora"])
-def test_the_flow_head_resumes_exactly_on_two_ranks(stage, mix, rng) -> None:
-    """The flow-matching head (2-step chunks) on the mixture with accumulation 2, full and LoRA: 3 steps + resume ==
-    6 straight (its noise and times are drawn per step from the seed), and the export acts with [K, D] chunks."""
+@pytest.mark.parametrize(("stage", "context"), [("full", "slots"), ("lora", "slots"), ("full", "prefix")])
+def test_the_flow_head_resumes_exactly_on_two_ranks(stage, context, mix, rng) -> None:
+    """The flow-matching head (2-step chunks) on the mixture with accumulation 2, full and LoRA, on the slots or
+    the prefix: 3 steps + resume == 6 straight (its noise and times are drawn per step from the seed), and the
+    export acts with [K, D] chunks."""
     data, root = mix
+    stage_id = stage if context == "slots" else f"{stage}-{context}"
     head = ["--vla.action_head", "flow", "--vla.action_chunk", "2", "--vla.flow_steps", "5", "--vla.stage", stage,
-            "--vla.lora_rank", "4", "--dataset_modules", f"[{root / 'killer.py'}]"]
-    ok(torchrun(data, root / "runs", f"flow-{stage}-straight", "--vla.max_steps", "6", *head))
-    ok(torchrun(data, root / "runs", f"flow-{stage}-resumed", "--vla.max_steps", "6", "--stop_after_step", "3", *head))
-    ok(torchrun(data, root / "runs", f"flow-{stage}-resumed", "--vla.max_steps", "6", "--resume", "true", *head))
-    a, b = metrics(root / "runs" / f"flow-{stage}-straight"), metrics(root / "runs" / f"flow-{stage}-resumed")
+            "--vla.lora_rank", "4", "--vla.flow_context", context, "--dataset_modules", f"[{root / 'killer.py'}]"]
+    ok(torchrun(data, root / "runs", f"flow-{stage_id}-straight", "--vla.max_steps", "6", *head))
+    ok(torchrun(data, root / "runs", f"flow-{stage_id}-resumed", "--vla.max_steps", "6", "--stop_after_step", "3", *head))
+    ok(torchrun(data, root / "runs", f"flow-{stage_id}-resumed", "--vla.max_steps", "6", "--resume", "true", *head))
+    a, b = metrics(root / "runs" / f"flow-{stage_id}-straight"), metrics(root / "runs" / f"flow-{stage_id}-resumed")
     assert [r["step"] for r in b] == list(range(1, 7)) and all(r["samples"] == 16 for r in b)
     np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=0, atol=1e-6)
     assert a[-1]["loss"] < a[0]["loss"]
     from prismatic.models.checkpoint import load_checkpoint
     from prismatic.vla.prompting import vla_prompt
 
-    model, processor = load_checkpoint(root / "runs" / f"flow-{stage}-straight" / "hf", dtype=torch.float32)
+    model, processor = load_checkpoint(root / "runs" / f"flow-{stage_id}-straight" / "hf", dtype=torch.float32)
     assert model.config.action_head == "flow" and model.action_head.steps == 5
+    assert model.config.flow_context == model.action_head.context == context
     image = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     action = model.predict_action(**processor(vla_prompt("pick"), image), unnorm_key="bridge_orig")
     assert action.shape == (2, 7) and np.isfinite(action).all()

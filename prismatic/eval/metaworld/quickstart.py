@@ -44,7 +44,7 @@ from pathlib import Path
 from prismatic.eval.metaworld.demonstrations import collect_demonstrations
 from prismatic.eval.metaworld.results import baselines, results_record
 from prismatic.eval.metaworld.training import train_vla
-from prismatic.eval.metaworld.variants import EMA_DECAY, HEADS, QUICKSTART_DEFAULT, QuickstartVariant
+from prismatic.eval.metaworld.variants import EMA_DECAY, FLOW_CONTEXTS, HEADS, QUICKSTART_DEFAULT, QuickstartVariant
 
 DEFAULT_TASKS = ["window-open-v3", "button-press-topdown-v3", "drawer-open-v3"]
 #: Meta-World's MT10 (Yu et al. 2019): one policy, ten tasks, two pairs sharing a scene (drawer and window open /
@@ -108,6 +108,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=None, metavar="B",
                         help="training batch (default: the recipe's 32) on the recipe's samples: 2,500 x 32 / B steps "
                              "and 100 x 32 / B warm-up steps; the run is named -b<B>")
+    parser.add_argument("--flow-context", default="slots", choices=list(FLOW_CONTEXTS),
+                        help="with --head flow: condition on the placeholders' states (slots) or cross-attend to the "
+                             "prefix (prefix); the run is named -flow-prefix-k<K>")
     parser.add_argument("--ema", action="store_true",
                         help="keep a moving average of the weights in training (--vla.ema_decay "
                              f"{EMA_DECAY}) and evaluate it")
@@ -117,7 +120,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     try:
         args.variant = QuickstartVariant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
                                args.lr_schedule, args.image_aug, args.ema, args.learning_rate, args.train_seed,
-                                         args.batch_size)
+                                         args.batch_size, args.flow_context)
     except ValueError as e:
         parser.error(str(e))
     from prismatic.eval.metaworld.experts import check_action_noise

@@ -26,7 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
-from prismatic.models.action_heads import HEADS
+from prismatic.models.action_heads import FLOW_CONTEXTS, HEADS
+
 #: Meta-World's proprioceptive state: hand xyz and gripper opening (``observation/state``, the env's ``proprio``).
 PROPRIO_DIM = 4
 PREFIX = "metaworld"
@@ -68,10 +69,15 @@ class QuickstartVariant:
     learning_rate: Optional[float] = None
     train_seed: Optional[int] = None
     batch_size: Optional[int] = None
+    #: the flow head's conditioning (prismatic.models.action_heads.FLOW_CONTEXTS); ``prefix`` is named ``-prefix``
+    flow_context: str = "slots"
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
             raise ValueError(f"unknown action head {self.head!r}; use one of {HEADS}")
+        if self.flow_context not in FLOW_CONTEXTS or (self.flow_context != "slots" and self.head != "flow"):
+            raise ValueError(f"flow_context {self.flow_context!r}: one of {FLOW_CONTEXTS}, and other than 'slots' "
+                             f"only with the flow head")
         if self.chunk < 1:
             raise ValueError(f"the action chunk must be >= 1, got {self.chunk}")
         if self.execute_steps is not None and not 1 <= self.execute_steps <= self.chunk:
@@ -92,7 +98,10 @@ class QuickstartVariant:
 
     @property
     def _head_part(self) -> str:
-        return "" if (self.head, self.chunk) == ("tokens", 1) else f"-{self.head}-k{self.chunk}"
+        if (self.head, self.chunk) == ("tokens", 1):
+            return ""
+        context = f"-{self.flow_context}" if self.flow_context != "slots" else ""
+        return f"-{self.head}{context}-k{self.chunk}"
 
     @property
     def _peak_text(self) -> str:
@@ -140,7 +149,8 @@ class QuickstartVariant:
         peak = f", peak lr {self._peak_text}" if self._peak_text else ""
         ema = f", EMA {EMA_DECAY}" if self.ema else ""
         seed = f", trainer seed {self.train_seed}" if self.train_seed is not None else ""
-        return f"{self.head} K={self.chunk}{execute}{aug}{batch}{peak}{schedule}{ema}{seed}"
+        head = f"{self.head} ({self.flow_context})" if self.flow_context != "slots" else self.head
+        return f"{head} K={self.chunk}{execute}{aug}{batch}{peak}{schedule}{ema}{seed}"
 
     @property
     def inputs_label(self) -> str:
@@ -159,6 +169,7 @@ class QuickstartVariant:
         args += ["--learning-rate", self._peak_text] if self._peak_text else []
         args += ["--train-seed", str(self.train_seed)] if self.train_seed is not None else []
         args += ["--batch-size", str(self.batch_size)] if self.batch_size is not None else []
+        args += ["--flow-context", self.flow_context] if self.flow_context != "slots" else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
@@ -181,6 +192,8 @@ class QuickstartVariant:
             args += ["--vla.learning_rate", self._peak_text]
         if self.train_seed is not None:
             args += ["--seed", str(self.train_seed)]
+        if self.flow_context != "slots":
+            args += ["--vla.flow_context", self.flow_context]
         if self.batch_size is not None:
             batch = str(self.batch_size)
             args += ["--vla.global_batch_size", batch, "--vla.per_device_batch_size", batch,

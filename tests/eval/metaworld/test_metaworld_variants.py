@@ -100,3 +100,14 @@ def test_bad_names_and_settings_say_what_is_wrong() -> None:
         QuickstartVariant(batch_size=24)
     with pytest.raises(ValueError, match="trainer's seed must be >= 0"):
         QuickstartVariant(train_seed=-1)
+    with pytest.raises(ValueError, match="only with the flow head"):
+        QuickstartVariant("l1", 8, flow_context="prefix")
+
+
+def test_the_prefix_flow_head_is_a_variant_of_its_own() -> None:
+    v = QuickstartVariant("flow", 8, 4, wrist=True, flow_context="prefix")
+    assert v.run_name == "metaworld-flow-prefix-k8-wrist" and v.name == "metaworld-flow-prefix-k8-x4-wrist"
+    assert v.head_label == "flow (prefix) K=8, execute 4"
+    assert v.quickstart_args()[-2:] == ["--flow-context", "prefix"]
+    assert v.train_args()[-2:] == ["--vla.flow_context", "prefix"]
+    assert QuickstartVariant("flow", 8, 4, wrist=True).run_name == "metaworld-flow-k8-wrist"
