@@ -16,11 +16,11 @@ from tiny_models import TINY_MODEL, random_image, tiny_norm_stats
 CHUNK, DIM = 3, 7
 
 
-def tiny(head: str, attn: str = "sdpa", chunk: int = CHUNK, seed: int = 0):
+def tiny(head: str, attn: str = "sdpa", chunk: int = CHUNK, seed: int = 0, flow_context: str = "slots"):
     model_cfg = ModelConfig.named(TINY_MODEL)
     tokenizer = build_tokenizer(model_cfg)
     config = vla_config(model_cfg, tiny_norm_stats(DIM), tokenizer, action_head=head, action_chunk=chunk,
-                        action_dim=DIM)
+                        action_dim=DIM, flow_context=flow_context)
     config.text_config._attn_implementation = "sdpa" if attn == BF16_ATTENTION else attn
     torch.manual_seed(seed)
     model = build_vla(config).eval()
@@ -123,8 +123,9 @@ def test_the_release_head_keeps_its_shape_and_has_no_new_parameters(rng) -> None
     assert not hasattr(model, "action_head") and model.state_dict().keys() == reference.state_dict().keys()
 
 
-@pytest.mark.parametrize("head", ["tokens-parallel", "l1", "flow"])
-def test_every_head_round_trips_through_the_released_layout(head, tmp_path, rng) -> None:
+@pytest.mark.parametrize(("head", "context"), [("tokens-parallel", "slots"), ("l1", "slots"), ("flow", "slots"),
+                                               ("flow", "prefix")])
+def test_every_head_round_trips_through_the_released_layout(head, context, tmp_path, rng) -> None:
     import json
 
     from transformers import AutoModelForImageTextToText
@@ -132,7 +133,7 @@ def test_every_head_round_trips_through_the_released_layout(head, tmp_path, rng)
     import prismatic  # noqa: F401
     from prismatic.models.checkpoint import save_checkpoint
 
-    model, processor = tiny(head)
+    model, processor = tiny(head, flow_context=context)
     if head == "flow":  # a non-default number of integration steps travels in config.json
         model.config.flow_steps = model.action_head.steps = 4
     save_checkpoint(model, processor, tmp_path / "ckpt")
@@ -142,6 +143,7 @@ def test_every_head_round_trips_through_the_released_layout(head, tmp_path, rng)
     assert loaded.config.action_head == head and loaded.config.action_chunk == CHUNK
     if head == "flow":
         assert loaded.action_head.steps == 4
+        assert written["flow_context"] == loaded.action_head.context == context
     inputs = processor(vla_prompt("stack the blocks"), random_image(rng, 64))
     np.testing.assert_allclose(loaded.predict_action(**inputs), model.predict_action(**inputs), atol=1e-6)
 
