@@ -17,24 +17,35 @@ from tiny_models import TINY_MODEL, random_image, tiny_norm_stats
 CHUNK = 3
 
 
-@pytest.fixture(scope="module")
-def chunked_policy():
+def _policy(head: str) -> Policy:
     model_cfg = ModelConfig.named(TINY_MODEL)
     tokenizer = build_tokenizer(model_cfg)
-    config = vla_config(model_cfg, tiny_norm_stats(7), tokenizer, action_head="l1", action_chunk=CHUNK, action_dim=7)
+    config = vla_config(model_cfg, tiny_norm_stats(7), tokenizer, action_head=head, action_chunk=CHUNK, action_dim=7)
+    if head == "fast":  # a tokenizer fitted on random chunks: the served path, not the quality, is under test
+        from prismatic.vla.fast_tokenizer import FastTokenizer
+
+        chunks = [np.random.default_rng(i).uniform(-1, 1, (CHUNK, 7)) for i in range(200)]
+        config.fast_tokenizer = FastTokenizer.train(chunks, CHUNK, 7, vocab_size=256).to_dict()
     torch.manual_seed(0)
     return Policy(build_vla(config).eval(), build_processor(config, tokenizer))
 
 
-def test_the_app_answers_a_chunk_and_metadata_names_it(chunked_policy, rng) -> None:
+@pytest.fixture(scope="module")
+def chunked_policy():
+    return _policy("l1")
+
+
+@pytest.mark.parametrize("head", ["l1", "fast", "flow"])
+def test_the_app_answers_a_chunk_and_metadata_names_it(head, rng) -> None:
     import json_numpy
     from fastapi.testclient import TestClient
 
     from prismatic.serving.app import create_app
 
+    chunked_policy = _policy(head)
     client = TestClient(create_app(chunked_policy))
     meta = client.get("/metadata").json()
-    assert meta["action_chunk"] == CHUNK and meta["action_head"] == "l1"
+    assert meta["action_chunk"] == CHUNK and meta["action_head"] == head
     reply = client.post("/act", content=json_numpy.dumps({"image": random_image(rng, 64), "instruction": "pick it"}))
     assert reply.status_code == 200
     chunk = np.asarray(reply.json())
