@@ -83,9 +83,13 @@ class TrainConfig:
 
 def cpu_threads_per_rank() -> int:
     """The cores this process may use divided by the ranks on this machine (torchrun's ``LOCAL_WORLD_SIZE``), so
-    that ranks never oversubscribe the cores (OpenMP threads fighting over a core made steps 10x slower)."""
+    that ranks never oversubscribe the cores (OpenMP threads fighting over a core made steps 10x slower); at most
+    ``OMP_NUM_THREADS`` when that is set, the share a caller gave the process (the Meta-World experiment runner
+    gives each of its parallel quick starts one; torchrun sets 1 for several ranks unless it is set)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
+    share = max(1, cores // max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
+    cap = os.environ.get("OMP_NUM_THREADS", "").strip()
+    return max(1, min(share, int(cap))) if cap.isdigit() and int(cap) > 0 else share
 
 
 def mixed_precision(vla: VLAConfig, cfg: TrainConfig, ctx: DistributedContext) -> bool:

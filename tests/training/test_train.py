@@ -108,3 +108,19 @@ def test_torchrun_two_cpu_ranks_lora_from_random_weights(vla_type: str, bridge_d
 
     model, _ = load_checkpoint(run_dir / "hf")  # LoRA merged into plain weights
     assert not any("lora" in n for n, _ in model.named_parameters())
+
+
+def test_cpu_threads_are_the_cores_per_rank_at_most_omp_num_threads(monkeypatch) -> None:
+    """A rank takes its share of the cores, never more than OMP_NUM_THREADS when a caller set it (the experiment
+    runner's parallel quick starts get one each; without the cap each took every core and they fought over them)."""
+    from prismatic.training.train import cpu_threads_per_rank
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)), raising=False)
+    for env, expected in [({}, 8), ({"LOCAL_WORLD_SIZE": "2"}, 4), ({"OMP_NUM_THREADS": "1"}, 1),
+                          ({"OMP_NUM_THREADS": "16"}, 8), ({"LOCAL_WORLD_SIZE": "4", "OMP_NUM_THREADS": "3"}, 2),
+                          ({"OMP_NUM_THREADS": "junk"}, 8)]:
+        monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+        for key, value in env.items():
+            monkeypatch.setenv(key, value)
+        assert cpu_threads_per_rank() == expected, env
