@@ -69,32 +69,8 @@ def test_a_training_target_is_the_fast_ids_then_eos(fast) -> None:
     assert supervised == expected
 
 
-def test_greedy_decoding_stops_at_eos_and_the_three_decoders_agree(fast, rng) -> None:
-    model, processor = fast_model(fast)
-    with torch.no_grad():  # an LM head that favours FAST ids and EOS, so generations end at varying lengths
-        head = model.get_output_embeddings().weight
-        head[: model.action_tokenizer.action_token_begin_idx + 1].mul_(0.0)
-        head[2].normal_(0, 2.0)
-        head[model.base_vocab_size:].mul_(0.0)
-    inputs = processor([vla_prompt("open the drawer"), vla_prompt("close it")],
-                       [random_image(rng, 64), random_image(rng, 64)], padding=True)
-    eager = model.predict_action(**inputs)
-    assert eager.shape == (2, K, D) and np.isfinite(eager).all()
-    np.testing.assert_allclose(model.predict_action(**inputs, static_cache=True), eager)
-    np.testing.assert_allclose(model.predict_action(**inputs, use_generate=True), eager)
-    ids, mask = model._left_align(inputs["input_ids"], inputs["attention_mask"])
-    tokens = model.greedy_action_tokens(ids, mask, inputs["pixel_values"], K * D + 1, stop_id=2)
-    ended = (tokens == 2).any(1)
-    # rows that reached EOS keep it to the end (generate's padding); a loop that stopped early stopped for all rows
-    for row in tokens[ended]:
-        first = row.tolist().index(2)
-        assert (row[first:] == 2).all()
-    assert tokens.shape[1] == K * D + 1 or ended.all()
-
-
-@pytest.mark.slow
-def test_the_compiled_decoder_stops_at_eos_with_the_eager_ids(fast, rng) -> None:
-    torch._dynamo.reset()
+def eos_leaning_model(fast: FastTokenizer, rng: np.random.Generator):
+    """A model whose LM head picks only FAST ids or EOS (so generations end at varying lengths), and two prompts."""
     model, processor = fast_model(fast)
     with torch.no_grad():
         head = model.get_output_embeddings().weight
@@ -103,6 +79,38 @@ def test_the_compiled_decoder_stops_at_eos_with_the_eager_ids(fast, rng) -> None
         head[model.base_vocab_size:].mul_(0.0)
     inputs = processor([vla_prompt("open the drawer"), vla_prompt("close it")],
                        [random_image(rng, 64), random_image(rng, 64)], padding=True)
+    return model, inputs
+
+
+def test_greedy_decoding_stops_at_eos_and_the_three_decoders_agree(fast) -> None:
+    model, inputs = eos_leaning_model(fast, np.random.default_rng(1))  # images whose first row emits EOS at once
+    eager = model.predict_action(**inputs)
+    assert eager.shape == (2, K, D) and np.isfinite(eager).all()
+    np.testing.assert_allclose(model.predict_action(**inputs, static_cache=True), eager)
+    np.testing.assert_allclose(model.predict_action(**inputs, use_generate=True), eager)
+    ids, mask = model._left_align(inputs["input_ids"], inputs["attention_mask"])
+    tokens = model.greedy_action_tokens(ids, mask, inputs["pixel_values"], K * D + 1, stop_id=2)
+    # the row that reached EOS keeps it to the end (generate's padding); the other runs to the cap
+    assert (tokens == 2).any(1).tolist() == [True, False] and tokens.shape[1] == K * D + 1
+    assert (tokens[0] == 2).all() and not (tokens[1] == 2).any()
+
+
+def test_the_loop_ends_once_every_row_has_stopped() -> None:
+    from prismatic.models.decoding import _Stopper
+
+    stopper = _Stopper(2, torch.tensor([5, 2]))
+    assert not stopper.all_stopped()
+    assert stopper.update(torch.tensor([7, 9])).tolist() == [7, 2]  # a stopped row is padded with the stop id
+    assert not stopper.all_stopped()
+    assert stopper.update(torch.tensor([2, 4])).tolist() == [2, 2] and stopper.all_stopped()
+    never = _Stopper(None, torch.tensor([2, 2]))
+    assert never.update(torch.tensor([2, 3])).tolist() == [2, 3] and not never.all_stopped()
+
+
+@pytest.mark.slow
+def test_the_compiled_decoder_stops_at_eos_with_the_eager_ids(fast, rng) -> None:
+    torch._dynamo.reset()
+    model, inputs = eos_leaning_model(fast, rng)
     np.testing.assert_allclose(model.predict_action(**inputs, compile=True), model.predict_action(**inputs))
 
 
