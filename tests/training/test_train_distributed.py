@@ -400,11 +400,13 @@ def test_the_flow_head_resumes_exactly_on_two_ranks(stage, context, mix, rng) ->
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stage", ["full", "lora"])
+@pytest.mark.parametrize("stage", ["full"])
 def test_the_fast_head_resumes_exactly_on_two_ranks(stage, mix, rng) -> None:
-    """The FAST head (2-step chunks) on the mixture with accumulation 2, full and LoRA: rank 0 fits the tokenizer on
-    the stream and the other rank reads it; 3 steps + resume (which reads the run's tokenizer, not a new fit) == 6
-    straight; the export carries the tokenizer in config.json and acts with [K, D] chunks."""
+    """The FAST head (2-step chunks) on the mixture with accumulation 2: rank 0 fits the tokenizer on the stream and
+    the other rank reads it; 3 steps + resume (which reads the run's tokenizer, not a new fit) == 6 straight; the
+    export carries the tokenizer in config.json and acts with [K, D] chunks. (LoRA with the fast head: the default
+    run's tests/training/test_train_heads.py, trained, merged and exported in one process; the two-rank LoRA path
+    is the tokens head's, tested above.)"""
     data, root = mix
     head = ["--vla.action_head", "fast", "--vla.action_chunk", "2", "--vla.fast_vocab_size", "256",
             "--vla.fast_fit_chunks", "64", "--vla.stage", stage, "--vla.lora_rank", "4", "--dataset_modules",

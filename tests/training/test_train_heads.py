@@ -36,8 +36,8 @@ def rows(run: Path) -> list[dict]:
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
-@pytest.mark.parametrize(("head", "stage"), [("tokens", "full"), ("fast", "full"), ("tokens-parallel", "full"), ("l1", "full"),
-                                             ("l1", "lora")])
+@pytest.mark.parametrize(("head", "stage"), [("tokens", "full"), ("fast", "full"), ("fast", "lora"),
+                                             ("tokens-parallel", "full"), ("l1", "full"), ("l1", "lora")])
 def test_each_head_trains_exports_and_predicts_chunks(head, stage, data, tmp_path, rng) -> None:
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
@@ -49,6 +49,10 @@ def test_each_head_trains_exports_and_predicts_chunks(head, stage, data, tmp_pat
     assert all(np.isfinite(r["loss"]) and "l1_loss" in r and "bridge_orig/l1_loss" in r for r in rows(run))
     model = AutoModelForImageTextToText.from_pretrained(run / "hf")
     assert model.config.action_head == head and model.config.action_chunk == CHUNK
+    if head == "fast":  # the tokenizer the run fitted, in the export's config.json
+        from prismatic.vla.fast_tokenizer import FastTokenizer
+
+        assert model.config.fast_tokenizer == FastTokenizer.load(run).to_dict()
     assert not any("lora" in n for n, _ in model.named_parameters())
     processor = AutoProcessor.from_pretrained(run / "hf")
     action = model.predict_action(**processor(vla_prompt("move the red square"), random_image(rng, 64)),
