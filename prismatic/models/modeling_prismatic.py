@@ -396,7 +396,8 @@ class OpenVLAForActionPrediction(WithPolicySettings, ActionDecoding, PrismaticFo
         return self.norm_stats[self.get_unnorm_key(unnorm_key)]["action"]
 
     def decode_actions(self, action_token_ids: np.ndarray, unnorm_key: str | None = None) -> np.ndarray:
-        """Token ids ``[..., action_dim]`` -> un-normalized actions with the dataset's statistics and mask."""
+        """Token ids ``[..., action_dim]`` (FAST: generated rows ``[B, L]`` -> ``[B, K, D]``) -> un-normalized
+        actions with the dataset's statistics and mask."""
         normalized = self.action_tokenizer.decode(action_token_ids)
         return unnormalize_actions(normalized, self.get_action_stats(unnorm_key))
 
@@ -462,8 +463,7 @@ class OpenVLAForActionPrediction(WithPolicySettings, ActionDecoding, PrismaticFo
                 tokens = self.greedy_action_tokens(ids, mask, pixel_values, n_tokens, static_cache=static_cache,
                                                    proprio=state, stop_id=stop)
             tokens = tokens.cpu().numpy()
-            normalized = self.action_tokenizer.decode(tokens if fast else tokens.reshape(-1, chunk, action_dim))
-            actions = unnormalize_actions(normalized, self.get_action_stats(key))
+            actions = self.decode_actions(tokens if fast else tokens.reshape(-1, chunk, action_dim), key)
         if chunk == 1:
             actions = actions[:, 0]  # the release's (B, D)
         return actions[0] if actions.shape[0] == 1 and input_ids.shape[0] == 1 else actions

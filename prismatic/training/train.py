@@ -184,8 +184,9 @@ def data_stream(cfg: TrainConfig, vla: VLAConfig, transform: Any, image_size: in
                        **settings)
 
 
-def fast_action_ids(cfg: TrainConfig, vla: VLAConfig, model: Any, run_dir: Path, ctx: DistributedContext) -> Any:
-    """The fast head's tokenizer (:mod:`prismatic.training.fast_setup`), put into the model's config."""
+def set_fast_tokenizer(cfg: TrainConfig, vla: VLAConfig, model: Any, run_dir: Path, ctx: DistributedContext) -> None:
+    """The fast head's tokenizer (:mod:`prismatic.training.fast_setup`), put into the model's config (from where
+    ``model.action_tokenizer`` builds the FAST ids)."""
     image_size = model.config.image_sizes[0]
 
     def stream() -> RLDSDataset:  # rank 0 alone reads it, so it reads every rank's share
@@ -195,7 +196,6 @@ def fast_action_ids(cfg: TrainConfig, vla: VLAConfig, model: Any, run_dir: Path,
     ids = prepare_fast_tokenizer(vla, run_dir, cfg.resume, model.base_vocab_size, model.config.fast_tokenizer,
                                  stream, ctx.is_main)
     model.config.fast_tokenizer = ids.to_dict()
-    return ids
 
 
 def micro_batch_stream(dataset: RLDSDataset, vla: VLAConfig, processor: Any, metrics: ActionMetrics,
@@ -249,7 +249,7 @@ def train(cfg: TrainConfig) -> Path:
             ctx.device, ctx.is_main, pretrained)
     vla_model = model.get_base_model() if hasattr(model, "get_base_model") else model
     if vla.action_head == "fast":
-        fast_action_ids(cfg, vla, vla_model, run_dir, ctx)
+        set_fast_tokenizer(cfg, vla, vla_model, run_dir, ctx)
     dataset = build_dataset(cfg, vla, vla_model.action_tokenizer, processor, vla_model.config.image_sizes[0], ctx)
     check_proprio_dim(dataset.dataset_statistics, vla.proprio_dim)
     # what the checkpoint needs to act (crop, chunk, execute steps, ...): checked on every rank, before any step
