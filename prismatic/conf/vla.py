@@ -159,3 +159,6 @@ register_vla("tiny+mx-metaworld-tokens-parallel-k8-wrist", parent="tiny+mx-metaw
 # holds its validation (initial states 0-9) and test (10-19) runs.
 register_vla("tiny+mx-libero-object", parent="tiny+mx-metaworld-tokens-parallel-k8-wrist",
              data_mix="libero_object_scripted", max_steps=3500)
+# The same recipe reading LIBERO's 8-D robot state too (end-effector position, axis-angle, finger positions: OFT's
+# LIBERO input), as one more token normalized by the dataset's statistics (`libero_quickstart.py --proprio`).
+register_vla("tiny+mx-libero-object-proprio", parent="tiny+mx-libero-object", proprio_dim=8)

@@ -46,6 +46,7 @@ PROMISED = {
     "tiny+mx-metaworld-l1-k8-wrist": "tiny/metaworld-l1-k8-wrist.yaml",
     "tiny+mx-metaworld-tokens-parallel-k8-wrist": "tiny/metaworld-tokens-parallel-k8-wrist.yaml",
     "tiny+mx-libero-object": "tiny/libero-object.yaml",
+    "tiny+mx-libero-object-proprio": "tiny/libero-object-proprio.yaml",
 }
 
 

@@ -52,3 +52,21 @@ def test_a_collection_record_of_either_layout_is_reused_and_another_refused(tmp_
         assert collect_once(tmp_path, list(range(10)), args) is None  # reused: nothing collected
         with pytest.raises(ValueError, match="collected with other settings"):
             collect_once(tmp_path, list(range(10)), parse_args(["--out", str(tmp_path), "--seed", "1"]))
+
+
+def test_proprio_trains_the_recipe_that_reads_the_robot_state_in_a_run_of_its_own(tmp_path: Path) -> None:
+    """``--proprio`` names the registered recipe with the 8-D state (the one whose file is
+    configs/tiny/libero-object-proprio.yaml) and its own run folder, so both runs can share one ``--out``."""
+    from prismatic.conf.vla import VLAConfig
+    from prismatic.eval.libero.quickstart import parse_args, training_command
+
+    plain_dir, plain = training_command(tmp_path / "data", tmp_path / "runs", parse_args([]))
+    state_dir, state = training_command(tmp_path / "data", tmp_path / "runs", parse_args(["--proprio"]))
+    vla_type = lambda cmd: cmd[cmd.index("--vla.type") + 1]  # noqa: E731
+    assert (vla_type(plain), plain_dir.name) == ("tiny+mx-libero-object", "libero-object")
+    assert (vla_type(state), state_dir.name) == ("tiny+mx-libero-object-proprio", "libero-object-proprio")
+    assert VLAConfig.named(vla_type(state)).proprio_dim == 8 and VLAConfig.named(vla_type(plain)).proprio_dim == 0
+    assert "--resume" not in state
+    (state_dir / "checkpoints" / "step-250").mkdir(parents=True)  # a half-finished run resumes
+    assert training_command(tmp_path / "data", tmp_path / "runs", parse_args(["--proprio"]))[1][-2:] == [
+        "--resume", "true"]
