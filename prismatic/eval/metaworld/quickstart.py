@@ -111,6 +111,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--flow-context", default="slots", choices=list(FLOW_CONTEXTS),
                         help="with --head flow: condition on the placeholders' states (slots) or cross-attend to the "
                              "prefix (prefix); the run is named -flow-prefix-k<K>")
+    parser.add_argument("--bf16", action="store_true",
+                        help="train under bf16 autocast with fp32 master weights (evaluated in fp32); the run is "
+                             "named -bf16")
     parser.add_argument("--ema", action="store_true",
                         help="keep a moving average of the weights in training (--vla.ema_decay "
                              f"{EMA_DECAY}) and evaluate it")
@@ -120,7 +123,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     try:
         args.variant = QuickstartVariant(args.head, args.action_chunk, args.execute_steps, args.wrist, args.proprio,
                                args.lr_schedule, args.image_aug, args.ema, args.learning_rate, args.train_seed,
-                                         args.batch_size, args.flow_context)
+                                         args.batch_size, args.flow_context, args.bf16)
     except ValueError as e:
         parser.error(str(e))
     from prismatic.eval.metaworld.experts import check_action_noise

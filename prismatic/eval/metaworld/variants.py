@@ -56,7 +56,8 @@ class QuickstartVariant:
     (the weights' initialization and the data stream's shuffle; ``None``: the trainer's default, 7), named ``-ts<N>``,
     so that several trainings of one recipe on the same demonstrations are runs of their own. ``batch_size``: the
     training batch (``None``: the recipe's 32), named ``-b<N>``, on the recipe's number of samples (steps and warm-up
-    steps scaled to match)."""
+    steps scaled to match). ``bf16``: train under bf16 autocast with fp32 master weights (attention in fp32 on the
+    CPU), named ``-bf16``; the export and evaluation stay fp32."""
 
     head: str = "tokens"
     chunk: int = 1
@@ -71,6 +72,7 @@ class QuickstartVariant:
     batch_size: Optional[int] = None
     #: the flow head's conditioning (prismatic.models.action_heads.FLOW_CONTEXTS); ``prefix`` is named ``-prefix``
     flow_context: str = "slots"
+    bf16: bool = False
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -116,6 +118,7 @@ class QuickstartVariant:
                 + (f"-lr{self._peak_text}" if self._peak_text else "")
                 + ("-constant-lr" if self.lr_schedule == "constant" else "")
                 + ("-ema" if self.ema else "")
+                + ("-bf16" if self.bf16 else "")
                 + (f"-ts{self.train_seed}" if self.train_seed is not None else ""))
 
     @property
@@ -170,6 +173,7 @@ class QuickstartVariant:
         args += ["--train-seed", str(self.train_seed)] if self.train_seed is not None else []
         args += ["--batch-size", str(self.batch_size)] if self.batch_size is not None else []
         args += ["--flow-context", self.flow_context] if self.flow_context != "slots" else []
+        args += ["--bf16"] if self.bf16 else []
         return args + (["--lr-schedule", self.lr_schedule] if self.lr_schedule != "cosine" else [])
 
     def train_args(self) -> list[str]:
@@ -194,6 +198,8 @@ class QuickstartVariant:
             args += ["--seed", str(self.train_seed)]
         if self.flow_context != "slots":
             args += ["--vla.flow_context", self.flow_context]
+        if self.bf16:
+            args += ["--vla.enable_mixed_precision_training", "true"]
         if self.batch_size is not None:
             batch = str(self.batch_size)
             args += ["--vla.global_batch_size", batch, "--vla.per_device_batch_size", batch,

@@ -111,3 +111,15 @@ def test_the_prefix_flow_head_is_a_variant_of_its_own() -> None:
     assert v.quickstart_args()[-2:] == ["--flow-context", "prefix"]
     assert v.train_args()[-2:] == ["--vla.flow_context", "prefix"]
     assert QuickstartVariant("flow", 8, 4, wrist=True).run_name == "metaworld-flow-k8-wrist"
+
+
+def test_bf16_training_is_a_variant_of_its_own_and_its_flag_reaches_the_trainer() -> None:
+    """``--bf16``: the trainer's bf16 autocast (fp32 master weights), a run named ``-bf16`` beside the fp32 one."""
+    from prismatic.eval.metaworld.quickstart import parse_args
+
+    v = QuickstartVariant("tokens-parallel", 8, 4, wrist=True, bf16=True)
+    assert v.run_name == "metaworld-tokens-parallel-k8-wrist-bf16" and v.name.endswith("-x4-wrist-bf16")
+    assert v.train_args()[-2:] == ["--vla.enable_mixed_precision_training", "true"]
+    assert "--vla.enable_mixed_precision_training" not in QuickstartVariant("tokens-parallel", 8, 4).train_args()
+    assert parse_args(["--bf16"]).variant == v  # the default's head, chunk and cameras, in bf16
+    assert parse_args(v.quickstart_args()).variant == v
