@@ -37,8 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=50, help="episodes per task; episode i starts from initial state i")
     p.add_argument("--init-states", default=None, help="the stored initial states to run instead, e.g. '10-19' "
                    "(a test split beside a validation split 0-9)")
-    p.add_argument("--camera-size", type=int, default=None, help="simulator camera resolution (default: the "
-                   "release's 256; a model trained on frames rendered at another size needs that size)")
+    p.add_argument("--camera-size", type=int, default=None, help="simulator camera resolution (default: the size "
+                   "the policy's training frames were recorded at, its settings' cameras[0].recorded, else the "
+                   "release's 256)")
     p.add_argument("--out", type=Path, default=None, help="output folder (resumes what it already holds)")
     p.add_argument("--center-crop", action=argparse.BooleanOptionalAction, default=None,
                    help="the centre crop for models trained with image augmentation (default: the policy's setting)")

@@ -48,12 +48,14 @@ def gripper_convention(dataset_names: list[str]) -> str:
     return "absolute_open_1" if encodings <= set(ABSOLUTE_GRIPPER_ENCODINGS) else "raw"
 
 
-def training_policy_settings(vla: VLAConfig, image_size: int, dataset_names: list[str]) -> PolicySettings:
-    """What a run of ``vla`` on these datasets implies for acting (written into the run dir and every export)."""
+def training_policy_settings(vla: VLAConfig, image_size: int, dataset_names: list[str],
+                             recorded: dict[str, tuple[int, int] | None] | None = None) -> PolicySettings:
+    """What a run of ``vla`` on these datasets implies for acting (written into the run dir and every export);
+    ``recorded``: each camera's stored frame size (``pipeline.dataset.recorded_frame_sizes``)."""
     return PolicySettings.from_training(
         camera_views=vla.camera_views, image_size=image_size, image_aug=vla.image_aug, proprio_dim=vla.proprio_dim,
         action_head=vla.action_head, action_chunk=vla.action_chunk, execute_steps=vla.execute_steps,
-        dataset_names=dataset_names, gripper=gripper_convention(dataset_names))
+        dataset_names=dataset_names, gripper=gripper_convention(dataset_names), recorded=recorded)
 
 
 def save_run_config(run_dir: Path, cfg: Any) -> None:
@@ -146,5 +148,8 @@ def export_run(run_dir: Path, out_dir: Path, checkpoint: Path | None = None, ove
     model.config.norm_stats = model.norm_stats
     if vla.action_head == "fast":  # the tokenizer the run fitted at start-up (training/fast_setup.py)
         model.config.fast_tokenizer = run_fast_tokenizer(run_dir)
-    settings = training_policy_settings(vla, int(model.config.image_sizes[0]), list(stats))
+    # the frame sizes the trainer read off the data at its start (the data need not be here to export)
+    at_start = PolicySettings.load(run_dir)
+    recorded = {c.name: c.recorded for c in at_start.cameras} if at_start is not None else None
+    settings = training_policy_settings(vla, int(model.config.image_sizes[0]), list(stats), recorded)
     return save_checkpoint(model.eval(), processor, out_dir, overwrite=overwrite, policy_settings=settings)

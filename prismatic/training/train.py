@@ -37,6 +37,7 @@ from prismatic.training.stages import count_parameters
 from prismatic.util.cpu import cpu_bf16_report
 from prismatic.util.progress import progress_bar
 from prismatic.vla.datasets import IGNORE_INDEX, PaddedCollatorForActionPrediction, RLDSBatchTransform, RLDSDataset
+from prismatic.vla.datasets.pipeline.dataset import recorded_frame_sizes
 from prismatic.vla.datasets.statistics_file import save_dataset_statistics
 
 _log = logging.getLogger("train")
@@ -253,7 +254,8 @@ def train(cfg: TrainConfig) -> Path:
     dataset = build_dataset(cfg, vla, vla_model.action_tokenizer, processor, vla_model.config.image_sizes[0], ctx)
     check_proprio_dim(dataset.dataset_statistics, vla.proprio_dim)
     # what the checkpoint needs to act (crop, chunk, execute steps, ...): checked on every rank, before any step
-    policy_settings = training_policy_settings(vla, vla_model.config.image_sizes[0], list(dataset.dataset_statistics))
+    policy_settings = training_policy_settings(vla, vla_model.config.image_sizes[0], list(dataset.dataset_statistics),
+                                               recorded_frame_sizes(vla.data_mix, cfg.data_root_dir, vla.camera_views))
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         history = resharding.read_history(run_dir) if cfg.resume else []

@@ -1,6 +1,7 @@
 """What a policy needs to act, saved with its checkpoint: ``policy_settings.json`` (docs/checkpoint_format.md).
 
-Training knows how a model sees and acts -- which cameras in which order, how big their frames were, whether it
+Training knows how a model sees and acts -- which cameras in which order, how big their frames were (as recorded,
+and as resized for the model), whether it
 was trained on random crops (so it must be served centre-cropped), its state input, its head and chunk, how many
 actions of a chunk to execute, the gripper convention of its actions. The trainer writes these settings beside
 ``config.json`` and every consumer (``predict_action`` through the processor, :class:`prismatic.serving.Policy`,
@@ -24,7 +25,7 @@ from typing import Any, Mapping, Sequence
 from prismatic.vla.image_ops import DEFAULT_CROP_AREA, ImageLike, center_crop
 
 POLICY_SETTINGS_FILE = "policy_settings.json"
-SETTINGS_VERSION = 1
+SETTINGS_VERSION = 2  # 2: cameras[].recorded
 #: gripper conventions of the actions a model outputs (after un-normalization)
 GRIPPER_CONVENTIONS = {
     # SPEC §3: the 7-D end-effector convention every registered dataset is standardized to
@@ -40,11 +41,14 @@ DEFAULT_VIEW_ORDER = ("primary", "wrist", "secondary")
 
 @dataclass(frozen=True)
 class CameraSettings:
-    """One camera view: its name (``primary`` / ``secondary`` / ``wrist``) and the ``[H, W]`` that the data
-    pipeline resized its frames to before the image processor (lanczos3, antialiased: SPEC §5)."""
+    """One camera view: its name (``primary`` / ``secondary`` / ``wrist``), the ``[H, W]`` that the data
+    pipeline resized its frames to before the image processor (lanczos3, antialiased: SPEC §5), and ``recorded``,
+    the ``[H, W]`` of the frames as the training data stores them (None: unknown, or the datasets' sizes differ),
+    the size a simulator should render at to show the policy the frames it learned from."""
 
     name: str = "primary"
     resize: tuple[int, int] = (224, 224)
+    recorded: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -100,11 +104,15 @@ class PolicySettings:
     @classmethod
     def from_training(cls, *, camera_views: Sequence[str], image_size: int, image_aug: bool, proprio_dim: int,
                       action_head: str, action_chunk: int, execute_steps: int | None,
-                      dataset_names: Sequence[str], gripper: str = "absolute_open_1") -> "PolicySettings":
-        """The settings a training run implies (``execute_steps`` None: the whole chunk). A run on one dataset
-        makes it the default ``unnorm_key`` and the state's normalization key."""
+                      dataset_names: Sequence[str], gripper: str = "absolute_open_1",
+                      recorded: Mapping[str, tuple[int, int] | None] | None = None) -> "PolicySettings":
+        """The settings a training run implies (``execute_steps`` None: the whole chunk; ``recorded``: each view's
+        stored frame size). A run on one dataset makes it the default ``unnorm_key`` and the state's
+        normalization key."""
         key = dataset_names[0] if len(dataset_names) == 1 else None
-        return cls(cameras=tuple(CameraSettings(v, (image_size, image_size)) for v in camera_views),
+        sizes = recorded or {}
+        return cls(cameras=tuple(CameraSettings(v, (image_size, image_size), _size(sizes.get(v)))
+                                 for v in camera_views),
                    center_crop=bool(image_aug), proprio_dim=int(proprio_dim),
                    proprio_key=key if proprio_dim else None, unnorm_key=key, action_head=action_head,
                    action_chunk=int(action_chunk), execute_steps=int(execute_steps or action_chunk), gripper=gripper)
@@ -112,7 +120,8 @@ class PolicySettings:
     # === The file ===
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
-        out["cameras"] = [{"name": c.name, "resize": list(c.resize)} for c in self.cameras]
+        out["cameras"] = [{"name": c.name, "resize": list(c.resize),
+                           "recorded": None if c.recorded is None else list(c.recorded)} for c in self.cameras]
         return out
 
     @classmethod
@@ -123,7 +132,8 @@ class PolicySettings:
             raise ValueError(f"{source}: unknown fields {unknown}; the known ones are {sorted(known)}")
         values = dict(data)
         if "cameras" in values:
-            values["cameras"] = tuple(CameraSettings(str(c["name"]), tuple(int(s) for s in c.get("resize", (224, 224))))
+            values["cameras"] = tuple(CameraSettings(str(c["name"]), _size(c.get("resize", (224, 224))),
+                                                     _size(c.get("recorded")))
                                       for c in values["cameras"])
         return cls(**values)
 
@@ -171,7 +181,22 @@ class PolicySettings:
     def camera_names(self) -> list[str]:
         return [c.name for c in self.cameras]
 
+    def recorded_size(self, camera: str | None = None) -> tuple[int, int] | None:
+        """The stored frame size of ``camera`` (default: the first view), None when the settings do not know it."""
+        for c in self.cameras:
+            if camera is None or c.name == camera:
+                return c.recorded
+        return None
+
     def inference_view(self, image: ImageLike) -> ImageLike:
         """A camera frame as inference must show it: the centre crop of ``crop_area`` for a model trained on random
         crops of that area (the deterministic counterpart of training's augmentation), else unchanged."""
         return center_crop(image, self.crop_area) if self.center_crop else image
+
+
+def _size(value: Any) -> tuple[int, int] | None:
+    """An ``[H, W]`` pair from JSON or code as a tuple of ints (None stays None)."""
+    if value is None:
+        return None
+    h, w = value
+    return int(h), int(w)

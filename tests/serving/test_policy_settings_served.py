@@ -68,6 +68,7 @@ def test_the_export_carries_what_training_knew(augmented_export) -> None:
     assert saved["center_crop"] is True and saved["crop_area"] == DEFAULT_CROP_AREA
     assert saved["action_chunk"] == 2 and saved["execute_steps"] == 1 and saved["unnorm_key"] == "bridge_orig"
     assert [c["name"] for c in saved["cameras"]] == ["primary"] and saved["gripper"] == "absolute_open_1"
+    assert saved["cameras"][0]["recorded"] == [64, 64]  # the tiny bridge's stored frames, read off its features
     # the run directory holds the same settings from the first step on
     assert json.loads((augmented_export.parent / POLICY_SETTINGS_FILE).read_text()) == saved
 

@@ -36,14 +36,33 @@ def test_training_settings_and_the_file_round_trip(tmp_path) -> None:
     assert settings.cameras == (CameraSettings("primary", (224, 224)), CameraSettings("wrist", (224, 224)))
     path = settings.save(tmp_path)
     assert path.name == POLICY_SETTINGS_FILE
-    assert json.loads(path.read_text())["cameras"] == [{"name": "primary", "resize": [224, 224]},
-                                                       {"name": "wrist", "resize": [224, 224]}]
+    assert json.loads(path.read_text())["cameras"] == [{"name": "primary", "resize": [224, 224], "recorded": None},
+                                                       {"name": "wrist", "resize": [224, 224], "recorded": None}]
     assert PolicySettings.load(tmp_path) == settings
     assert PolicySettings.load(tmp_path / "nowhere") is None
     mixture = PolicySettings.from_training(camera_views=("primary",), image_size=224, image_aug=False, proprio_dim=0,
                                            action_head="tokens", action_chunk=1, execute_steps=None,
                                            dataset_names=["a", "b"])
     assert mixture.unnorm_key is None and mixture.proprio_key is None and mixture.execute_steps == 1
+
+
+def test_the_recorded_frame_sizes_travel_in_the_file_and_an_older_file_has_none(tmp_path) -> None:
+    """``cameras[].recorded``: the stored frames' size per view (what a simulator renders at), from training's data;
+    a file from before the field (version 1) loads with None and keeps its version."""
+    settings = PolicySettings.from_training(camera_views=("primary", "wrist"), image_size=112, image_aug=False,
+                                            proprio_dim=8, action_head="tokens-parallel", action_chunk=8,
+                                            execute_steps=4, dataset_names=["libero_object_scripted"],
+                                            recorded={"primary": (128, 128), "wrist": None})
+    assert settings.recorded_size() == settings.recorded_size("primary") == (128, 128)
+    assert settings.recorded_size("wrist") is None and settings.recorded_size("secondary") is None
+    settings.save(tmp_path)
+    saved = json.loads((tmp_path / POLICY_SETTINGS_FILE).read_text())
+    assert saved["cameras"][0] == {"name": "primary", "resize": [112, 112], "recorded": [128, 128]}
+    assert saved["version"] == 2 and PolicySettings.load(tmp_path) == settings
+    older = {**saved, "version": 1, "cameras": [{"name": c["name"], "resize": c["resize"]} for c in saved["cameras"]]}
+    (tmp_path / POLICY_SETTINGS_FILE).write_text(json.dumps(older))
+    loaded = PolicySettings.load(tmp_path)
+    assert loaded.recorded_size() is None and loaded.version == 1 and loaded.cameras[0].resize == (112, 112)
 
 
 def test_contradicting_the_model_config_names_both_values() -> None:

@@ -27,6 +27,8 @@ def test_the_libero_quickstart_runs_every_stage_and_resumes(tmp_path: Path) -> N
     assert (protocol["camera_size"], protocol["execute_steps"], protocol["wrist"], protocol["max_steps"]) == (
         128, 4, True, 20)
     assert protocol["unnorm_key"] == "libero_object_scripted"
+    settings = json.loads((out / "runs" / "libero-object-quick" / "hf" / "policy_settings.json").read_text())
+    assert [c["recorded"] for c in settings["cameras"]] == [[128, 128], [128, 128]]  # what the harness renders at
     assert "mean over tasks" in proc.stdout and "scripted expert" in proc.stdout
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]

@@ -127,7 +127,7 @@ class EvalProtocol:
     ``harness_crops``: the harness applies the release's centre crop; ``policy_crops``: the policy does it itself
     (then the harness does not crop again). ``execute_steps`` None: every action of each chunk (OFT's default).
     ``camera_size``: the simulator's square camera resolution, the release's 256 unless a model was trained on
-    frames rendered at another (the CPU-trained LIBERO-Object quick start: 128)."""
+    frames rendered at another (the CPU-trained LIBERO-Object quick start: 128; its policy settings say so)."""
 
     suite: str
     unnorm_key: Optional[str]
@@ -175,6 +175,17 @@ def resolve_unnorm_key(suite: str, keys: Optional[Sequence[str]], explicit: Opti
                      f"(--unnorm-key) as one of {known}")
 
 
+def recorded_camera_size(settings: Any) -> Optional[int]:
+    """The square size of the first camera's frames as the policy's training data stored them (policy settings'
+    ``cameras[0].recorded``), None when the settings do not say or the frames were not square."""
+    cameras = setting(settings, "cameras")
+    if not cameras:
+        return None
+    first = cameras[0]
+    size = first.get("recorded") if isinstance(first, Mapping) else getattr(first, "recorded", None)
+    return int(size[0]) if size and int(size[0]) == int(size[1]) else None
+
+
 def _input_size(settings: Any) -> tuple[int, int]:
     """The first camera's ``resize`` in the settings (the size training resized frames to), else 224 x 224."""
     cameras = setting(settings, "cameras")
@@ -188,9 +199,10 @@ def _input_size(settings: Any) -> tuple[int, int]:
 def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = None,
                      execute_steps: Optional[int] = None, unnorm_key: Optional[str] = None,
                      gripper: Optional[str] = None, max_steps: Optional[int] = None,
-                     num_steps_wait: int = NUM_STEPS_WAIT, camera_size: int = CAMERA_SIZE) -> EvalProtocol:
+                     num_steps_wait: int = NUM_STEPS_WAIT, camera_size: Optional[int] = None) -> EvalProtocol:
     """The evaluation's settings: each explicit argument wins; ``None`` asks the policy (its ``settings``, then
-    what it reports), then falls back to the release's default (no crop, whole chunks, ``absolute_open_1``).
+    what it reports), then falls back to the release's default (no crop, whole chunks, ``absolute_open_1``, 256 px
+    cameras; a policy whose data was recorded at another square size is rendered at that size).
 
     A policy that crops its frames itself (``crops_images``) is not cropped again; asking for no crop from one that
     crops raises, since the two cannot both hold."""
@@ -204,6 +216,8 @@ def resolve_protocol(policy: Any, suite: str, *, center_crop: Optional[bool] = N
     chunk = getattr(policy, "action_chunk", None)
     if steps is not None and (steps < 1 or (chunk is not None and steps > chunk)):
         raise ValueError(f"execute_steps must be between 1 and the policy's chunk ({chunk}), got {steps}")
+    if camera_size is None:
+        camera_size = recorded_camera_size(settings) or CAMERA_SIZE
     if camera_size < 16:
         raise ValueError(f"camera_size is the simulator's camera resolution in pixels (the release's {CAMERA_SIZE}), "
                          f"got {camera_size}")

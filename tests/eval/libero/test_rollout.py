@@ -207,6 +207,31 @@ def test_init_states_pick_a_split_and_the_camera_size_reaches_the_environment(fa
         evaluate_suite(policy, protocol, tmp_path, tasks="0", init_states=[50], progress=False)
 
 
+def test_the_camera_size_defaults_to_the_size_the_policy_s_frames_were_recorded_at() -> None:
+    """A checkpoint trained on 128 px renders (its settings' ``cameras[0].recorded``) is evaluated at 128 px with
+    no flag; an explicit size wins; settings without the size (a released checkpoint, a non-square or unknown size)
+    give the release's 256."""
+    from types import SimpleNamespace
+
+    from prismatic.vla.policy_settings import CameraSettings, PolicySettings
+
+    def with_settings(*cameras: CameraSettings) -> Recorder:
+        policy = Recorder([OPEN], unnorm_keys=["k"])
+        policy.settings = PolicySettings(cameras=cameras)
+        return policy
+
+    recorded = with_settings(CameraSettings("primary", (112, 112), (128, 128)), CameraSettings("wrist", (112, 112)))
+    assert resolve_protocol(recorded, "libero_object").camera_size == 128
+    assert resolve_protocol(recorded, "libero_object", camera_size=256).camera_size == 256
+    served = Recorder([OPEN], unnorm_keys=["k"])  # a server's /metadata: the settings as JSON
+    served.settings = {"cameras": [{"name": "primary", "resize": [224, 224], "recorded": [128, 128]}]}
+    assert resolve_protocol(served, "libero_object").camera_size == 128
+    for policy in (with_settings(CameraSettings("primary", (112, 112))),
+                   with_settings(CameraSettings("primary", (112, 112), (128, 160))),
+                   Recorder([OPEN], unnorm_keys=["k"]), SimpleNamespace(unnorm_keys=["k"], settings=None)):
+        assert resolve_protocol(policy, "libero_object").camera_size == 256
+
+
 def test_an_evaluation_from_before_camera_size_resumes_at_the_release_s_256(fake_env, tmp_path) -> None:
     policy = Recorder([OPEN], unnorm_keys=["k"])
     protocol = resolve_protocol(policy, "libero_spatial", max_steps=1)

@@ -110,6 +110,9 @@ class MemorySource:
                           transform: Optional[Callable[..., Any]]) -> Optional[dict[str, Any]]:
         return None
 
+    def frame_sizes(self) -> dict[str, tuple[int, int]]:
+        return {}  # frames of any size
+
 
 def test_a_third_format_is_one_class_and_joins_a_mixture_with_rlds(tiny_data_dir: Path, tmp_path: Path) -> None:
     from prismatic.vla.datasets.oxe.registry import OXE_DATASET_CONFIGS, OXE_STANDARDIZATION_TRANSFORMS, register_dataset
@@ -205,3 +208,32 @@ def test_the_saved_stream_state_is_the_config_plus_rank(tiny_data_dir: Path, tmp
 def test_release_paths_reexport_the_one_implementation(old: str, new: str, names: list[str]) -> None:
     for name in names:
         assert getattr(importlib.import_module(old), name) is getattr(importlib.import_module(new), name), name
+
+
+def test_the_recorded_frame_sizes_of_a_mixture_are_per_camera_and_none_where_the_datasets_differ(
+        tiny_data_dir: Path) -> None:
+    """RLDS declares its frames' size in the feature spec; a camera is None where a dataset does not declare it
+    (a format of frames of any size, a camera it lacks) or two datasets disagree (the tiny bridge's 64 x 64 and the
+    tiny fractal's 64 x 80, as the real ones differ)."""
+    from prismatic.vla.datasets.oxe.registry import OXE_DATASET_CONFIGS, register_dataset
+    from prismatic.vla.datasets.pipeline.dataset import recorded_frame_sizes
+    from prismatic.vla.datasets.pipeline.formats import _FORMATS, open_source, register_format
+
+    source = open_source("bridge_orig", tiny_data_dir, OXE_DATASET_CONFIGS["bridge_orig"])
+    assert source.frame_sizes() == {f"image_{k}": (64, 64) for k in range(4)}  # the tiny bridge's four cameras
+    assert recorded_frame_sizes("bridge_orig", tiny_data_dir, ("primary", "wrist")) == {
+        "primary": (64, 64), "wrist": None}
+    assert recorded_frame_sizes("fractal20220817_data", tiny_data_dir, ("primary",)) == {"primary": (64, 80)}
+    assert recorded_frame_sizes([("bridge_orig", 1.0), ("fractal20220817_data", 1.0)], tiny_data_dir,
+                                ("primary",)) == {"primary": None}
+    register_format("memory", lambda name, data_dir, config: MemorySource(tuple(MEMORY_EPISODES)))
+    register_dataset("memory_demo", {"format": "memory", "image_obs_keys": {"primary": "image"},
+                                     "state_obs_keys": [], "state_encoding": -1, "action_encoding": 5},
+                     lambda t: t, overwrite=True)
+    try:
+        assert recorded_frame_sizes("memory_demo", tiny_data_dir, ("primary",)) == {"primary": None}
+        assert recorded_frame_sizes([("memory_demo", 1.0), ("bridge_orig", 1.0)], tiny_data_dir, ("primary",)) == {
+            "primary": None}
+    finally:
+        _FORMATS.pop("memory")
+        OXE_DATASET_CONFIGS.pop("memory_demo")

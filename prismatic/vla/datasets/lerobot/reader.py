@@ -108,6 +108,17 @@ class LeRobotSource:
 
         return stored_statistics(self, name, config, transform)
 
+    def frame_sizes(self) -> dict[str, tuple[int, int]]:
+        sizes = {}
+        for key in self.meta.camera_keys:
+            feature = self.meta.features[key]
+            shape, names = list(feature.get("shape") or []), list(feature.get("names") or [])
+            if "height" in names and "width" in names and len(names) == len(shape):
+                sizes[key] = (int(shape[names.index("height")]), int(shape[names.index("width")]))
+            elif len(shape) == 3:  # no axis names: channels are the short axis, first or last
+                sizes[key] = (int(shape[1]), int(shape[2])) if shape[0] in (1, 3, 4) else (int(shape[0]), int(shape[1]))
+        return sizes
+
 
 def resolve_root(name: str, data_dir: str | os.PathLike, config: Mapping[str, Any]) -> Path:
     """The dataset folder: ``lerobot_root`` (relative to ``data_dir`` unless absolute), else the local copy of

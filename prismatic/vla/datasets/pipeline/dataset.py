@@ -225,6 +225,21 @@ def mixture_statistics(
     return all_stats, {n.partition(":")[0]: float(p) for (n, _), p in zip(resolved, probs)}
 
 
+def recorded_frame_sizes(mixture: str | Mixture, data_dir: str | os.PathLike,
+                         cameras: Sequence[str]) -> dict[str, Optional[tuple[int, int]]]:
+    """Each camera view's ``(H, W)`` as the mixture's data stores it (before the pipeline's resize), None where a
+    dataset's format does not declare it or the datasets disagree. A policy evaluated in a simulator renders at
+    this size, so its frames are the ones it was trained on (the LIBERO harness reads it from the checkpoint)."""
+    sizes: dict[str, Optional[tuple[int, int]]] = {}
+    for k, (name, _) in enumerate(resolve_mixture(mixture)):
+        config = registry.get_dataset_config(name.partition(":")[0])
+        declared = open_source(name, data_dir, config).frame_sizes()
+        for cam in cameras:
+            size = declared.get(config["image_obs_keys"].get(cam) or "")
+            sizes[cam] = size if k == 0 or sizes.get(cam) == size else None
+    return sizes
+
+
 def select_cameras(traj: dict[str, Any], cameras: Sequence[str]) -> dict[str, Any]:
     """Drop the ``image_*`` entries (and their pad masks) of cameras not in ``cameras``."""
     drop = {f"image_{c}" for c in CAMERAS} - {f"image_{c}" for c in cameras}

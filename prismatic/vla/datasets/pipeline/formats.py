@@ -56,6 +56,11 @@ class EpisodeSource(Protocol):
         """Statistics the dataset ships that its config asks to use (SPEC §3), or None to compute them."""
         ...
 
+    def frame_sizes(self) -> dict[str, tuple[int, int]]:
+        """``{observation key: (H, W)}`` of the stored camera frames whose size the format declares (the frames
+        as recorded, before the pipeline resizes them); a key it does not declare is left out."""
+        ...
+
 
 _FORMATS: dict[str, str | SourceOpener] = {
     "rlds": "prismatic.vla.datasets.rlds.reader:open_source",

@@ -209,6 +209,13 @@ class RLDSSource:
                           transform: Optional[Callable[..., Any]]) -> Optional[dict[str, Any]]:
         return None  # an RLDS dataset ships no statistics of ours
 
+    def frame_sizes(self) -> dict[str, tuple[int, int]]:
+        observation = self.builder.info.features["steps"]["observation"]
+        if not isinstance(observation, tfds.features.FeaturesDict):
+            return {}
+        return {key: (int(f.shape[0]), int(f.shape[1])) for key, f in observation.items()
+                if isinstance(f, tfds.features.Image) and None not in f.shape[:2]}
+
 
 def open_source(name: str, data_dir: str | os.PathLike, config: Mapping[str, Any]) -> RLDSSource:
     """The ``rlds`` format's opener: ``data_dir/name/<version>`` (``name:1.0.0`` picks the version)."""

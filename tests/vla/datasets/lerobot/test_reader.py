@@ -140,3 +140,9 @@ def test_a_missing_frame_fails_the_stream_naming_the_video(tmp_path: Path, episo
     source = _source(root)
     with pytest.raises(Exception, match=r"file-000\.mp4: no video frame within the tolerance of t = 0\.550000 s"):
         list(read_raw_trajectories(source, [0, 1, 2], shuffle=False, seed=0).as_numpy_iterator())
+
+
+def test_the_source_declares_its_cameras_frame_sizes(tmp_path: Path) -> None:
+    """``frame_sizes``: info.json's shapes by their axis names (what the policy settings record as ``recorded``)."""
+    write_v30(tmp_path / "ds", make_episodes([4, 5], size=48, wrist=True), codec="h264-rgb", gop=GOP)
+    assert _source(tmp_path / "ds", wrist=True).frame_sizes() == {CAMERA: (48, 48), WRIST: (48, 48)}
