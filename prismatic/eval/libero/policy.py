@@ -175,24 +175,25 @@ def resolve_unnorm_key(suite: str, keys: Optional[Sequence[str]], explicit: Opti
                      f"(--unnorm-key) as one of {known}")
 
 
-def recorded_camera_size(settings: Any) -> Optional[int]:
-    """The square size of the first camera's frames as the policy's training data stored them (policy settings'
-    ``cameras[0].recorded``), None when the settings do not say or the frames were not square."""
+def _first_camera(settings: Any, field: str) -> Any:
+    """``field`` of the settings' first camera (a PolicySettings or a server's JSON of it), None when absent."""
     cameras = setting(settings, "cameras")
     if not cameras:
         return None
     first = cameras[0]
-    size = first.get("recorded") if isinstance(first, Mapping) else getattr(first, "recorded", None)
+    return first.get(field) if isinstance(first, Mapping) else getattr(first, field, None)
+
+
+def recorded_camera_size(settings: Any) -> Optional[int]:
+    """The square size of the first camera's frames as the policy's training data stored them (policy settings'
+    ``cameras[0].recorded``), None when the settings do not say or the frames were not square."""
+    size = _first_camera(settings, "recorded")
     return int(size[0]) if size and int(size[0]) == int(size[1]) else None
 
 
 def _input_size(settings: Any) -> tuple[int, int]:
     """The first camera's ``resize`` in the settings (the size training resized frames to), else 224 x 224."""
-    cameras = setting(settings, "cameras")
-    if not cameras:
-        return DEFAULT_IMAGE_SIZE
-    first = cameras[0]
-    resize = first.get("resize") if isinstance(first, Mapping) else getattr(first, "resize", None)
+    resize = _first_camera(settings, "resize")
     return (int(resize[0]), int(resize[1])) if resize else DEFAULT_IMAGE_SIZE
 
 
