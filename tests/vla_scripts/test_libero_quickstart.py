@@ -72,3 +72,28 @@ def test_proprio_trains_the_recipe_that_reads_the_robot_state_in_a_run_of_its_ow
     (state_dir / "checkpoints" / "step-250").mkdir(parents=True)  # a half-finished run resumes
     assert training_command(tmp_path / "data", tmp_path / "runs", parse_args(["--proprio"]))[1][-2:] == [
         "--resume", "true"]
+
+
+def test_bf16_trains_under_autocast_in_a_run_of_its_own(tmp_path: Path) -> None:
+    """``--bf16``: the trainer's bf16 autocast flag, a run named ``-bf16`` beside the fp32 one (of either recipe)."""
+    from prismatic.eval.libero.quickstart import parse_args, training_command
+
+    run_dir, cmd = training_command(tmp_path / "data", tmp_path / "runs", parse_args(["--bf16", "--proprio"]))
+    assert run_dir.name == "libero-object-proprio-bf16"
+    assert cmd[cmd.index("--vla.enable_mixed_precision_training") + 1] == "true"
+    assert "--vla.enable_mixed_precision_training" not in training_command(tmp_path, tmp_path, parse_args([]))[1]
+
+
+def test_a_finished_run_of_other_training_steps_is_refused_not_reused(tmp_path: Path) -> None:
+    """A finished run is reused only for the training steps it was trained for (the recipe's 3,500 unless
+    ``--train-steps`` says otherwise): the run's name does not say, so ``--train-steps`` would silently do nothing."""
+    from prismatic.eval.libero.quickstart import parse_args, train_once
+
+    run = tmp_path / "runs" / "libero-object"
+    (run / "hf").mkdir(parents=True)
+    (run / "hf" / "config.json").write_text("{}")
+    (run / "run_config.json").write_text(json.dumps({"vla": {"max_steps": 3500}}))
+    assert train_once(tmp_path / "data", tmp_path / "runs", parse_args([])) == (run, None)  # reused
+    assert train_once(tmp_path / "data", tmp_path / "runs", parse_args(["--train-steps", "3500"]))[1] is None
+    with pytest.raises(ValueError, match="3500 training steps, not the 5000 asked for.*--train-steps 3500"):
+        train_once(tmp_path / "data", tmp_path / "runs", parse_args(["--train-steps", "5000"]))

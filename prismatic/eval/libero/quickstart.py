@@ -1,14 +1,15 @@
 """A LIBERO-Object number made on the CPU: scripted demonstrations, the tiny VLA trained on them, the LIBERO harness.
 
     python vla_scripts/libero_quickstart.py [--out libero_out] [--split validation|test] [--episodes-per-task N]
-        [--action-noise SIGMA] [--proprio] [--train-steps N] [--workers W] [--quick]
+        [--action-noise SIGMA] [--proprio] [--bf16] [--train-steps N] [--workers W] [--quick]
 
 1. collects ``N`` scripted-expert demonstrations per task of LIBERO-Object from random placements (never the
    benchmark's stored initial states) with both cameras at 128 px, as the RLDS dataset ``libero_object_scripted``
    (``OUT/data``; :mod:`~prismatic.eval.libero.collect`);
 2. trains the tiny VLA recipe ``tiny+mx-libero-object`` on it with the trainer (``OUT/runs/<run>``, exported in the
    released HF layout under ``hf/``); ``--proprio``: ``tiny+mx-libero-object-proprio``, which also reads the 8-D
-   robot state (run ``libero-object-proprio``, beside the other in the same ``OUT``);
+   robot state (run ``libero-object-proprio``, beside the other in the same ``OUT``); ``--bf16``: under bf16
+   autocast with fp32 master weights (run ``...-bf16``; exported and evaluated in fp32);
 3. evaluates the exported checkpoint with the LIBERO harness (:func:`~prismatic.eval.libero.evaluate.evaluate_suite`,
    unchanged: the release's episode, its step limit and post-processing), ``W`` processes each taking whole tasks,
    on the split's stored initial states: ``validation`` = states 0-9 of every task (for every choice), ``test`` =
@@ -58,6 +59,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="collection seed (the placements)")
     p.add_argument("--proprio", action="store_true",
                    help="train the recipe that also reads the 8-D robot state (tiny+mx-libero-object-proprio)")
+    p.add_argument("--bf16", action="store_true",
+                   help="train under bf16 autocast with fp32 master weights (evaluated in fp32); the run is named -bf16")
     p.add_argument("--train-steps", type=int, default=None, help="default: the recipe's max_steps")
     p.add_argument("--max-steps", type=int, default=None, help="policy steps per episode (default: the release's "
                                                                  "280 for LIBERO-Object)")
@@ -112,11 +115,13 @@ def training_command(data_dir: Path, run_root: Path, args: argparse.Namespace) -
     from prismatic.eval.metaworld.training import SAVE_INTERVAL, TRAINER_COMMAND
 
     vla_type, run_id = RECIPES[args.proprio]
-    run_dir = run_root / (run_id + ("-quick" if args.quick else ""))
+    run_dir = run_root / (run_id + ("-bf16" if args.bf16 else "") + ("-quick" if args.quick else ""))
     cmd = [*TRAINER_COMMAND, "--vla.type", vla_type,
            "--data_root_dir", str(data_dir), "--run_root_dir", str(run_root), "--run_id", run_dir.name,
            "--dataset_modules", f"[{DATASET_MODULE}]", "--wandb", "false", "--data_threads", "2",
            "--save_interval", str(SAVE_INTERVAL), "--export_dtype", "fp32"]
+    if args.bf16:
+        cmd += ["--vla.enable_mixed_precision_training", "true"]
     if args.train_steps is not None:
         cmd += ["--vla.max_steps", str(args.train_steps)]
     if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
@@ -127,8 +132,11 @@ def training_command(data_dir: Path, run_root: Path, args: argparse.Namespace) -
 def train_once(data_dir: Path, run_root: Path, args: argparse.Namespace) -> tuple[Path, float | None]:
     """Train the recipe in a process of its own (resuming a half-finished run) unless it finished; returns the run
     folder and the wall minutes of this call's training (None: reused)."""
+    from prismatic.eval.metaworld.training import check_reusable, requested_steps
+
     run_dir, cmd = training_command(data_dir, run_root, args)
     if (run_dir / "hf" / "config.json").is_file():
+        check_reusable(run_dir, requested_steps(cmd, RECIPES[args.proprio][0]))
         print(f"[2/4] reusing the trained VLA in {run_dir / 'hf'}")
         return run_dir, None
     print("[2/4] training:", " ".join(cmd[2:]))

@@ -51,6 +51,28 @@ def trainer_args(data_dir: Path, run_root: Path, train_steps: int | None, varian
     return args
 
 
+def requested_steps(cmd: Sequence[str], vla_type: str) -> Optional[int]:
+    """The training steps a trainer command asks for: its last ``--vla.max_steps``, else the recipe's (None: the
+    recipe counts epochs)."""
+    values = [cmd[i + 1] for i, arg in enumerate(cmd[:-1]) if arg == "--vla.max_steps"]
+    if values:
+        return int(values[-1])
+    from prismatic.conf.vla import VLAConfig
+
+    steps = VLAConfig.named(vla_type).max_steps
+    return None if steps is None else int(steps)
+
+
+def check_reusable(run_dir: Path, steps: Optional[int]) -> None:
+    """Refuse to reuse a finished run trained for another number of steps: the run's name does not say, and a
+    ``--train-steps`` that silently did nothing would be read as its result."""
+    config = run_dir / "run_config.json"
+    done = json.loads(config.read_text())["vla"].get("max_steps") if config.is_file() else None
+    if steps is not None and done is not None and int(done) != steps:
+        raise ValueError(f"{run_dir} holds a finished run of {done} training steps, not the {steps} asked for: "
+                         f"pass --train-steps {done} to evaluate it again, or another --out to train anew")
+
+
 def train_vla(data_dir: Path, run_root: Path, train_steps: int | None,
               variant: QuickstartVariant = QuickstartVariant()) -> tuple[Path, float, Optional[float], str]:
     """Train ``variant`` as a user would (resuming from the last checkpoint of a half-finished run); returns the run
@@ -58,6 +80,8 @@ def train_vla(data_dir: Path, run_root: Path, train_steps: int | None,
     run was reused) and what this call did: ``trained`` (from step 0), ``resumed`` or ``reused``."""
     run_dir = run_root / variant.run_name
     if (run_dir / "hf" / "config.json").is_file():
+        check_reusable(run_dir, requested_steps(trainer_args(data_dir, run_root, train_steps, variant, False),
+                                                VLA_TYPE))
         print(f"[2/4] reusing the trained VLA in {run_dir / 'hf'}")
         return run_dir, training_loop_minutes(run_dir / "metrics.jsonl"), None, "reused"
     resumed = (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir())

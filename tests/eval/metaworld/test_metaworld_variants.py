@@ -4,6 +4,8 @@ variants get different names."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from prismatic.eval.metaworld.variants import QuickstartVariant
@@ -123,3 +125,21 @@ def test_bf16_training_is_a_variant_of_its_own_and_its_flag_reaches_the_trainer(
     assert "--vla.enable_mixed_precision_training" not in QuickstartVariant("tokens-parallel", 8, 4).train_args()
     assert parse_args(["--bf16"]).variant == v  # the default's head, chunk and cameras, in bf16
     assert parse_args(v.quickstart_args()).variant == v
+
+
+def test_a_finished_run_is_reused_only_for_the_training_steps_it_was_trained_for(tmp_path) -> None:
+    """The steps a command asks for (its last ``--vla.max_steps``, else the recipe's 2,500) against the finished
+    run's: the MT10 run of 4,000 steps is not silently reused by a call that asks for the default."""
+    from prismatic.eval.metaworld.training import VLA_TYPE, requested_steps, train_vla
+
+    assert requested_steps(["--vla.type", VLA_TYPE], VLA_TYPE) == 2500
+    assert requested_steps(["--vla.max_steps", "1000", "--vla.max_steps", "4000"], VLA_TYPE) == 4000
+    variant = QuickstartVariant("tokens-parallel", 8, 4, wrist=True, bf16=True)
+    run = tmp_path / "runs" / variant.run_name
+    (run / "hf").mkdir(parents=True)
+    (run / "hf" / "config.json").write_text("{}")
+    (run / "run_config.json").write_text(json.dumps({"vla": {"max_steps": 4000}}))
+    (run / "metrics.jsonl").write_text(json.dumps({"step": 1, "step_time": 60.0}) + "\n")
+    assert train_vla(tmp_path / "data", tmp_path / "runs", 4000, variant) == (run, 1.0, None, "reused")
+    with pytest.raises(ValueError, match="4000 training steps, not the 2500 asked for"):
+        train_vla(tmp_path / "data", tmp_path / "runs", None, variant)
