@@ -149,6 +149,8 @@ def evaluate_suite(
                               "sim_seconds": round(result.sim_seconds, 3),
                               "prepare_seconds": round(result.prepare_seconds, 3),
                               "policy_seconds": round(result.policy_seconds, 3)}
+                    if result.moved:
+                        record["moved"] = result.moved
                     if result.error:
                         record["error"] = result.error
                     if video:

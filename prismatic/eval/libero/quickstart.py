@@ -206,6 +206,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     from prismatic.eval.libero.baselines import run_baselines
     from prismatic.eval.libero.evaluate import parse_tasks
+    from prismatic.eval.libero.results import format_misses
     from prismatic.eval.libero.suites import LiberoSuite, select_gl_backend
     from prismatic.util.jsonable import write_json_atomic
 
@@ -236,6 +237,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     write_json_atomic(out / f"results_{args.split}.json", results)
     print()
     print(table)
+    misses = {k: format_misses(e) for k, e in vla["tasks"].items() if format_misses(e)}
+    if misses:
+        print("\nthe tiny VLA's misses, by the object each moved most ('nothing': none moved 2 cm):")
+        print("\n".join(f"  task {k}: {text}" for k, text in misses.items()))
     m = results["minutes"]
     fmt = lambda v: "reused" if v is None else f"{v:.1f} min"  # noqa: E731
     print(f"\ncollection {fmt(m['collect'])}, training {fmt(m['train'])}, evaluation {m['evaluate']:.1f} min, "

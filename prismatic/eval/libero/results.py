@@ -15,6 +15,8 @@ from prismatic.util.jsonable import to_jsonable
 
 EPISODES_FILE = "episodes.jsonl"
 Z_95 = 1.959963984540054
+#: an object displaced less than this (metres) in an episode counts as not moved (objects settle by millimetres)
+MOVED_THRESHOLD = 0.02
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -78,8 +80,17 @@ class EpisodeLog:
         self.records[key] = dict(record)
 
 
+def moved_most(record: Mapping[str, Any], threshold: float = MOVED_THRESHOLD) -> str:
+    """The object an episode moved most (its record's ``moved``), or ``"nothing"`` if none moved ``threshold``."""
+    moved = record.get("moved") or {}
+    name = max(moved, key=moved.get, default=None)
+    return name if name is not None and moved[name] >= threshold else "nothing"
+
+
 def summarize(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """Per-task and overall success (count, rate, 95 % Wilson interval), mean policy steps and seconds."""
+    """Per-task and overall success (count, rate, 95 % Wilson interval), mean policy steps and seconds; per task,
+    where the records say which objects moved, the object each miss moved most (``misses_moved_most``: name ->
+    misses, ``nothing`` when no object moved 2 cm), which tells a wrong object carried from a failed grasp."""
     by_task: dict[int, list[Mapping[str, Any]]] = {}
     for record in records:
         by_task.setdefault(int(record["task"]), []).append(record)
@@ -91,21 +102,35 @@ def summarize(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
                 "wilson_95": [low, high], "mean_steps": sum(r["steps"] for r in rows) / n if n else 0.0,
                 "seconds": sum(r["seconds"] for r in rows)}
 
-    tasks = {str(k): {"instruction": rows[0].get("instruction", ""), **entry(rows)}
+    def misses(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
+        failed = [r for r in rows if not r["success"] and "moved" in r]
+        counts: dict[str, int] = {}
+        for r in failed:
+            counts[moved_most(r)] = counts.get(moved_most(r), 0) + 1
+        return {"misses_moved_most": dict(sorted(counts.items(), key=lambda kv: -kv[1]))} if failed else {}
+
+    tasks = {str(k): {"instruction": rows[0].get("instruction", ""), **entry(rows), **misses(rows)}
              for k, rows in sorted(by_task.items())}
     everything = [r for rows in by_task.values() for r in rows]
     return {"tasks": tasks, "total": entry(everything)}
 
 
+def format_misses(entry: Mapping[str, Any]) -> str:
+    """``bowl_1 x3, nothing x1``: a task entry's misses by the object each moved most ('' when not recorded)."""
+    return ", ".join(f"{name} x{n}" for name, n in entry.get("misses_moved_most", {}).items())
+
+
 def format_summary(summary: Mapping[str, Any], suite: str) -> str:
-    """A plain-text table: one row per task, then the suite, success with its 95 % Wilson interval."""
+    """A plain-text table: one row per task, then the suite, success with its 95 % Wilson interval, and the
+    object each task's misses moved most."""
 
     def row(label: str, e: Mapping[str, Any]) -> str:
         low, high = e["wilson_95"]
+        misses = format_misses(e)
         return (f"{label:<64.64} {e['successes']:>4}/{e['episodes']:<4} {100 * e['success_rate']:6.1f} %  "
-                f"[{100 * low:5.1f}, {100 * high:5.1f}]")
+                f"[{100 * low:5.1f}, {100 * high:5.1f}]" + (f"  {misses}" if misses else ""))
 
-    lines = [f"{'task':<64} {'success':>9} {'rate':>8}  95 % Wilson"]
+    lines = [f"{'task':<64} {'success':>9} {'rate':>8}  95 % Wilson  misses: the object moved most"]
     lines += [row(f"{k}: {e['instruction']}", e) for k, e in summary["tasks"].items()]
     lines.append(row(f"{suite} (all tasks)", summary["total"]))
     return "\n".join(lines)

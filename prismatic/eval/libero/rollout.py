@@ -18,6 +18,10 @@ Where the two reference evaluations differ, each model family gets its own:
   same and is recorded with the episode, while a policy error (a server gone away) stops the evaluation instead
   of scoring zeros.
 
+Why an episode failed: each episode records the objects that moved most between the first policy step and the
+end (``moved``, metres, from the simulator's ``<object>_pos`` observations, which the policy never sees), so a
+miss reads as the wrong object carried, the right one dropped, or nothing grasped.
+
 Speed: the cameras are rendered only on the steps whose frames are read (the last no-op step's and each step
 before a query; every step when recording video). On a CPU the two frames are most of a step (about 85 of 95 ms
 at 128 px), and a policy executing 4 actions per query reads one step's frames in four. Rendering reads the
@@ -29,7 +33,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any, Mapping, Optional
 
 import numpy as np
 
@@ -39,6 +43,24 @@ from prismatic.eval.libero.suites import LiberoTask
 from prismatic.serving.client import ChunkBuffer
 
 ACTION_DIM = 7
+#: objects listed in an episode's ``moved`` record (the largest displacements)
+MOVED_OBJECTS = 3
+
+
+def object_positions(obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Every object's position in a LIBERO observation (``<object>_pos`` keys; the robot's own and the relative
+    ``<object>_to_robot0_eef_pos`` are left out)."""
+    return {key[:-len("_pos")]: np.asarray(value, dtype=np.float64) for key, value in obs.items()
+            if key.endswith("_pos") and not key.startswith("robot") and "_to_" not in key
+            and np.shape(value) == (3,)}
+
+
+def moved_objects(start: Mapping[str, np.ndarray], end: Mapping[str, np.ndarray],
+                  k: int = MOVED_OBJECTS) -> dict[str, float]:
+    """The ``k`` objects that moved most from ``start`` to ``end`` (name -> metres, to the millimetre), largest
+    first."""
+    moved = {name: float(np.linalg.norm(end[name] - pos)) for name, pos in start.items() if name in end}
+    return {name: round(d, 3) for name, d in sorted(moved.items(), key=lambda kv: -kv[1])[:k]}
 
 
 @dataclass
@@ -54,6 +76,8 @@ class EpisodeResult:
     policy_seconds: float = 0.0
     error: Optional[str] = None
     frames: list[np.ndarray] = field(default_factory=list)
+    #: the objects that moved most from the first policy step to the end (:func:`moved_objects`)
+    moved: dict[str, float] = field(default_factory=dict)
 
 
 def _check_action(action: Any) -> np.ndarray:
@@ -121,10 +145,13 @@ def run_episode(env: Any, task: LiberoTask, init_state: int, policy: LiberoPolic
     frames: list[np.ndarray] = []
     t = steps = queries = 0
     success, error = False, None
+    start_positions: Optional[dict[str, np.ndarray]] = None
     while t < protocol.max_steps + protocol.num_steps_wait:
         if t < protocol.num_steps_wait:
             action = list(NOOP_ACTION)
         else:
+            if start_positions is None:  # the objects as they settled, when the policy first sees them
+                start_positions = object_positions(obs)
             if record_video:
                 frames.append(np.ascontiguousarray(obs[PRIMARY_CAMERA][::-1, ::-1]))
             if buffer.needs_query:
@@ -160,4 +187,5 @@ def run_episode(env: Any, task: LiberoTask, init_state: int, policy: LiberoPolic
                 success = True
                 break
         t += 1
-    return EpisodeResult(success, steps, queries, time.perf_counter() - start, sim, prep, pol, error, frames)
+    moved = moved_objects(start_positions, object_positions(obs)) if start_positions is not None else {}
+    return EpisodeResult(success, steps, queries, time.perf_counter() - start, sim, prep, pol, error, frames, moved)

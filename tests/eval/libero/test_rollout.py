@@ -372,3 +372,72 @@ def test_skipping_unread_frames_leaves_the_real_episode_bit_for_bit(spatial_task
         for key in ("image", "wrist", "proprio"):
             np.testing.assert_array_equal(a[key], b[key])
     assert actions_a == actions_b
+
+
+class CarryingEnv:
+    """FakeEnv with two objects and a basket (and a relative position, as LIBERO has): ``bowl`` drops 1 cm while the no-op steps settle it, then moves 1 cm a
+    policy step; ``plate`` slides 1 mm a step; nothing else moves."""
+
+    def __init__(self, fake_env: Any) -> None:
+        self.fake, self.t = fake_env, 0
+
+    def _obs(self) -> dict:
+        settled = min(self.t, 10)
+        moving = max(self.t - 10, 0)
+        return {**self.fake.obs, "bowl_1_pos": np.array([0.01 * moving, 0.0, 0.9 - 0.001 * settled]),
+                "plate_1_pos": np.array([0.0, 0.001 * self.t, 0.9]), "basket_1_pos": np.array([0.3, 0.3, 0.9]),
+                "bowl_1_to_robot0_eef_pos": np.array([0.5 * self.t, 0.0, 0.0])}  # relative: not an object
+
+    def reset(self) -> dict:
+        self.t = 0
+        return self._obs()
+
+    def set_init_state(self, state: np.ndarray) -> dict:
+        return self._obs()
+
+    def step(self, action: list[float]) -> tuple:
+        self.t += 1
+        return self._obs(), 0.0, False, {}
+
+    def close(self) -> None:
+        pass
+
+
+def test_each_episode_records_the_objects_it_moved_and_the_summary_counts_them_per_miss(fake_env, spatial_task,
+                                                                                       tmp_path) -> None:
+    """``moved``: displacement from the first policy step (after the objects settled) to the end, largest first,
+    the robot's own positions left out; the summary names the object each miss moved most, ``nothing`` below 2 cm."""
+    from prismatic.eval.libero.results import format_summary, moved_most, summarize
+    from prismatic.eval.libero.rollout import moved_objects, object_positions
+
+    env = CarryingEnv(fake_env)
+    policy = Recorder([OPEN])
+    protocol = resolve_protocol(policy, "libero_spatial", unnorm_key="k", max_steps=5)
+    result = run_episode(env, spatial_task, 0, policy, protocol)
+    assert result.moved == {"bowl_1": 0.05, "plate_1": 0.005, "basket_1": 0.0}  # the settling drop is not counted
+    assert "robot0_eef" not in object_positions(env._obs()) and set(object_positions(env._obs())) == {
+        "bowl_1", "plate_1", "basket_1"}
+    assert moved_objects({"a": np.zeros(3)}, {"a": np.ones(3)}, k=1) == {"a": round(3 ** 0.5, 3)}
+    summary = evaluate_suite(policy, protocol, tmp_path, tasks=[0], trials=1, progress=False,
+                             env_factory=lambda task: CarryingEnv(fake_env))
+    record = json.loads((tmp_path / "episodes.jsonl").read_text())
+    assert record["moved"] == {"bowl_1": 0.05, "plate_1": 0.005, "basket_1": 0.0}
+    assert summary["tasks"]["0"]["misses_moved_most"] == {"bowl_1": 1}
+    assert format_summary(summary, "libero_spatial").splitlines()[1].endswith("  bowl_1 x1")
+    still = {"task": 0, "init_state": 1, "success": False, "steps": 5, "seconds": 1.0, "moved": {"plate_1": 0.01}}
+    won = {**still, "init_state": 2, "success": True, "moved": {"bowl_1": 0.4}}
+    assert moved_most(still) == "nothing" and moved_most(won) == "bowl_1" and moved_most({}) == "nothing"
+    assert summarize([record, still, won])["tasks"]["0"]["misses_moved_most"] == {"bowl_1": 1, "nothing": 1}
+    assert "misses_moved_most" not in summarize([won])["tasks"]["0"]  # no miss, nothing to say
+
+
+@pytest.mark.slow
+def test_a_still_robot_moves_no_object_in_the_real_simulator(real_env, spatial_task) -> None:
+    """On the simulator the record names the scene's objects, and a policy that holds the arm still (the gripper
+    open) leaves every one of them within 2 cm of where it settled."""
+    from prismatic.eval.libero.results import moved_most
+
+    protocol = resolve_protocol(Recorder([OPEN]), "libero_spatial", unnorm_key="k", max_steps=5)
+    result = run_episode(real_env, spatial_task, 0, Recorder([OPEN]), protocol)
+    assert len(result.moved) == 3 and {"akita_black_bowl_1", "akita_black_bowl_2"} <= set(result.moved)
+    assert moved_most({"moved": result.moved}) == "nothing"
