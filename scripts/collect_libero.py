@@ -27,6 +27,8 @@ def main(argv: Optional[list[str]] = None) -> dict:
     p.add_argument("--tasks", default="all", help="task indices, e.g. '0,3,5-7' (default: all ten)")
     p.add_argument("--size", type=int, default=DEFAULT_SIZE, help="camera resolution (evaluate at the same)")
     p.add_argument("--action-noise", type=float, default=0.0, help="DART noise std on the executed position command")
+    p.add_argument("--arm-start-noise", type=float, default=0.0, metavar="RAD",
+                   help="std of the arm's start pose per joint (the stored initial states': 0.02)")
     p.add_argument("--seed", type=int, default=0, help="placement seed")
     p.add_argument("--workers", type=int, default=None, help="rollout processes (default: one per core)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
@@ -35,7 +37,8 @@ def main(argv: Optional[list[str]] = None) -> dict:
 
     tasks = None if args.tasks == "all" else parse_tasks(args.tasks, 10)
     return collect(args.out, args.episodes_per_task, tasks=tasks, size=args.size, seed=args.seed,
-                   workers=args.workers, action_noise=args.action_noise, overwrite=args.overwrite)
+                   workers=args.workers, action_noise=args.action_noise, overwrite=args.overwrite,
+                   arm_noise=args.arm_start_noise)
 
 
 if __name__ == "__main__":

@@ -54,6 +54,8 @@ def test_a_collection_record_of_either_layout_is_reused_and_another_refused(tmp_
         assert collect_once(tmp_path, list(range(10)), args) is None  # reused: nothing collected
         with pytest.raises(ValueError, match="collected with other settings"):
             collect_once(tmp_path, list(range(10)), parse_args(["--out", str(tmp_path), "--seed", "1"]))
+        with pytest.raises(ValueError, match="collected with other settings"):  # the arm started at rest then
+            collect_once(tmp_path, list(range(10)), parse_args(["--out", str(tmp_path), "--arm-start-noise", "0.02"]))
 
 
 def test_proprio_trains_the_recipe_that_reads_the_robot_state_in_a_run_of_its_own(tmp_path: Path) -> None:

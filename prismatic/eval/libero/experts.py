@@ -385,6 +385,25 @@ def start_from_state(env: Any, init_state: np.ndarray, settle_steps: int = SETTL
     return settle(env, env.set_init_state(init_state), settle_steps)
 
 
+#: The arm's start noise of LIBERO's stored initial states: they were made by its task environments, whose default
+#: is robosuite's initialization noise, N(0, 0.02 rad) on every arm joint (measured: per-joint sd 0.015-0.025 rad over
+#: the first 50 states of LIBERO-Object task 8), while the ``ControlEnv`` the harness and the experts build resets
+#: the arm to the same pose every time. Demonstrations collected with it start as the benchmark's episodes do.
+ARM_START_NOISE = 0.02
+
+
+def set_arm_start_noise(env: Any, sd: float) -> None:
+    """Make each later ``reset`` of ``env`` (either kind :func:`make_expert_env` builds) start the arm at its
+    rest pose plus N(0, ``sd``) radians on each joint (drawn from NumPy's global generator, as the placements are)."""
+    if sd < 0:
+        raise ValueError(f"the arm's start noise is a standard deviation in radians, >= 0; got {sd}")
+    inner = env.env
+    for config in inner.robot_configs:  # what a hard reset builds its robots from
+        config["initialization_noise"] = {"magnitude": float(sd), "type": "gaussian"}
+    for robot in inner.robots:  # and the robots of a soft one
+        robot.initialization_noise = {"magnitude": float(sd), "type": "gaussian"}
+
+
 def make_expert_env(task: LiberoTask, camera_size: int = 0) -> Any:
     """The task's environment: with ``camera_size`` 0, LIBERO's ``ControlEnv`` without cameras or an offscreen
     renderer (state observations only, about 10 ms a step instead of 0.14 s); otherwise the harness's

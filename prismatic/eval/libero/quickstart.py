@@ -1,7 +1,7 @@
 """A LIBERO-Object number made on the CPU: scripted demonstrations, the tiny VLA trained on them, the LIBERO harness.
 
     python vla_scripts/libero_quickstart.py [--out libero_out] [--split validation|test] [--episodes-per-task N]
-        [--action-noise SIGMA] [--proprio] [--bf16] [--train-steps N] [--workers W] [--quick]
+        [--action-noise SIGMA] [--arm-start-noise RAD] [--proprio] [--bf16] [--train-steps N] [--workers W] [--quick]
 
 1. collects ``N`` scripted-expert demonstrations per task of LIBERO-Object from random placements (never the
    benchmark's stored initial states) with both cameras at 128 px, as the RLDS dataset ``libero_object_scripted``
@@ -55,6 +55,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
                    help="std of the Gaussian noise added to the expert's executed position command while its own "
                         "action is recorded (DART); 0: plain expert rollouts")
+    p.add_argument("--arm-start-noise", type=float, default=0.0, metavar="RAD",
+                   help="std of each demonstration's arm start pose per joint, in radians; the benchmark's stored "
+                        "initial states were made with 0.02 (0: every demonstration starts from the rest pose)")
     p.add_argument("--size", type=int, default=DEFAULT_SIZE, help="camera resolution of collection and evaluation")
     p.add_argument("--seed", type=int, default=0, help="collection seed (the placements)")
     p.add_argument("--proprio", action="store_true",
@@ -71,19 +74,21 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     if args.quick:
         args.tasks, args.episodes_per_task = "0,1", 2
         args.train_steps, args.max_steps = args.train_steps or 3, args.max_steps or 20
-    if args.episodes_per_task < 1 or args.workers < 1 or args.action_noise < 0:
-        p.error("--episodes-per-task and --workers must be >= 1 and --action-noise >= 0")
+    if args.episodes_per_task < 1 or args.workers < 1 or args.action_noise < 0 or args.arm_start_noise < 0:
+        p.error("--episodes-per-task and --workers must be >= 1, --action-noise and --arm-start-noise >= 0")
     return args
 
 
 def recorded_settings(record: dict[str, Any]) -> dict[str, Any] | None:
     """The collection settings a ``collection.json`` holds; one written before the settings had their own key
-    (2026-12-24, its statistics beside them) gives the same settings from those keys."""
+    (2026-12-24, its statistics beside them) gives the same settings from those keys; one from before the arm's
+    start noise (2026-12-25) had none."""
     if "settings" in record:
-        return record["settings"]
+        return {"arm_start_noise": 0.0, **record["settings"]}
     keys = ("episodes_per_task", "size", "seed", "action_noise")
     if isinstance(record.get("tasks"), dict) and all(k in record for k in keys):
-        return {"tasks": sorted(int(t) for t in record["tasks"]), **{k: record[k] for k in keys}}
+        return {"tasks": sorted(int(t) for t in record["tasks"]), **{k: record[k] for k in keys},
+                "arm_start_noise": 0.0}
     return None
 
 
@@ -94,7 +99,7 @@ def collect_once(data_dir: Path, tasks: list[int], args: argparse.Namespace) -> 
     from prismatic.util.jsonable import write_json_atomic
 
     wanted = {"tasks": tasks, "episodes_per_task": args.episodes_per_task, "size": args.size, "seed": args.seed,
-              "action_noise": args.action_noise}
+              "action_noise": args.action_noise, "arm_start_noise": args.arm_start_noise}
     record = data_dir / COLLECTION_FILE
     if record.is_file():
         done = recorded_settings(json.loads(record.read_text()))
@@ -105,7 +110,8 @@ def collect_once(data_dir: Path, tasks: list[int], args: argparse.Namespace) -> 
                          f"use another --out")
     print(f"[1/4] collecting {args.episodes_per_task} expert demonstrations per task ({len(tasks)} tasks)")
     stats = collect(data_dir, args.episodes_per_task, tasks=tasks, size=args.size, seed=args.seed,
-                    workers=args.workers, action_noise=args.action_noise, overwrite=True)
+                    workers=args.workers, action_noise=args.action_noise, overwrite=True,
+                    arm_noise=args.arm_start_noise)
     write_json_atomic(record, {"settings": wanted, "collection": stats})  # last: only a finished one is reused
     return stats["minutes"]
 

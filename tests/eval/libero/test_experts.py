@@ -285,3 +285,45 @@ def test_cli_writes_the_table(object_suite, tmp_path) -> None:
     table = (tmp_path / "summary.md").read_text()
     assert "| 8: pick up the chocolate pudding and place it in the basket | 1 / 1 |" in table
     assert cli.main(["--tasks", "8", "--episodes", "1", "--seed-start", "3", "--out", str(tmp_path)]) == summary
+
+
+@pytest.mark.slow
+def test_the_arm_start_noise_is_the_stored_states_and_leaves_the_placements_alone(object_suite) -> None:
+    """The benchmark's stored initial states start the arm off its rest pose (robosuite's N(0, 0.02 rad) per
+    joint); ``set_arm_start_noise`` makes a placement reset do the same, seeded with the placement and drawing
+    the same numbers, so the objects land where they land without it and the expert still succeeds."""
+    from prismatic.eval.libero.experts import (ARM_START_NOISE, make_expert_env, reset_placement,
+                                               run_expert_episode, set_arm_start_noise)
+
+    task = object_suite.task(8)
+    env = make_expert_env(task)
+    try:
+        robot = env.env.robots[0]
+        arm = robot._ref_joint_pos_indexes
+        rest = np.asarray(robot.init_qpos)
+
+        def start(seed: int) -> tuple[np.ndarray, np.ndarray]:
+            obs = reset_placement(env, seed)
+            return env.sim.data.qpos[arm].copy(), obs["basket_1_pos"].copy()
+
+        stored = []
+        for i in range(20):
+            env.reset()
+            env.set_init_state(task.init_states[i])
+            stored.append(env.sim.data.qpos[arm] - rest)
+        assert 0.01 < np.std(stored) < 0.03  # the benchmark's episodes start off the rest pose
+        still = [start(s) for s in range(20)]
+        assert all(np.allclose(q, rest) for q, _ in still)  # the harness's environment: always the rest pose
+        set_arm_start_noise(env, ARM_START_NOISE)
+        jittered = [start(s) for s in range(20)]
+        offsets = np.stack([q - rest for q, _ in jittered])
+        assert 0.01 < offsets.std() < 0.03 and not np.allclose(offsets[0], offsets[1])
+        np.testing.assert_allclose(start(3)[0], jittered[3][0])  # the seed reproduces the arm's start
+        for (_, basket), (_, moved_basket) in zip(still, jittered):
+            np.testing.assert_allclose(basket, moved_basket, atol=1e-6)  # and leaves the placement as it was
+        expert = PickPlaceExpert.for_instruction(task.instruction)
+        assert run_expert_episode(env, expert, 0).success
+        with pytest.raises(ValueError, match="standard deviation"):
+            set_arm_start_noise(env, -0.1)
+    finally:
+        env.close()
