@@ -38,7 +38,7 @@ def main(argv: Optional[list[str]] = None) -> dict:
     tasks = None if args.tasks == "all" else parse_tasks(args.tasks, 10)
     return collect(args.out, args.episodes_per_task, tasks=tasks, size=args.size, seed=args.seed,
                    workers=args.workers, action_noise=args.action_noise, overwrite=args.overwrite,
-                   arm_noise=args.arm_start_noise)
+                   arm_start_noise=args.arm_start_noise)
 
 
 if __name__ == "__main__":

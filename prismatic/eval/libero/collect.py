@@ -128,7 +128,7 @@ _ENVS: dict[tuple[str, int, int], Any] = {}
 
 def _worker_job(job: tuple[str, int, int, int, int, float, float]) -> tuple[int, int, Optional[dict[str, Any]], float]:
     """In a worker process: demonstration ``demo`` of task ``task_index`` (one environment per task, kept)."""
-    suite_name, task_index, demo, seed, size, action_noise, arm_noise = job
+    suite_name, task_index, demo, seed, size, action_noise, arm_start_noise = job
     from prismatic.eval.libero.experts import make_expert_env, set_arm_start_noise
     from prismatic.eval.libero.suites import LiberoSuite
 
@@ -139,7 +139,7 @@ def _worker_job(job: tuple[str, int, int, int, int, float, float]) -> tuple[int,
     key = (suite_name, task_index, size)
     if key not in _ENVS:
         _ENVS[key] = make_expert_env(task, camera_size=size)
-    set_arm_start_noise(_ENVS[key], arm_noise)
+    set_arm_start_noise(_ENVS[key], arm_start_noise)
     episode = record_demonstration(_ENVS[key], task, placement_seeds(seed, demo), action_noise,
                                    noise_seed=(seed, task_index, demo))
     return task_index, demo, episode, time.perf_counter() - start
@@ -147,11 +147,11 @@ def _worker_job(job: tuple[str, int, int, int, int, float, float]) -> tuple[int,
 
 def demonstrations(tasks: Sequence[int], episodes_per_task: int, seed: int, size: int, workers: int,
                    action_noise: float = 0.0, suite: str = SUITE,
-                   arm_noise: float = 0.0) -> Iterator[tuple[int, dict[str, Any], float]]:
+                   arm_start_noise: float = 0.0) -> Iterator[tuple[int, dict[str, Any], float]]:
     """Yield ``(task_index, episode, seconds)`` in task and demonstration order, rolled out by ``workers``
-    processes (one: in this process). ``arm_noise``: the arm's start noise (radians, see
+    processes (one: in this process). ``arm_start_noise``: the arm's start noise (radians, see
     :data:`~prismatic.eval.libero.experts.ARM_START_NOISE`)."""
-    jobs = [(suite, t, k, seed, size, action_noise, arm_noise) for t in tasks for k in range(episodes_per_task)]
+    jobs = [(suite, t, k, seed, size, action_noise, arm_start_noise) for t in tasks for k in range(episodes_per_task)]
 
     def check(item: tuple[int, int, Optional[dict[str, Any]], float]) -> tuple[int, dict[str, Any], float]:
         task_index, demo, episode, seconds = item
@@ -172,10 +172,10 @@ def demonstrations(tasks: Sequence[int], episodes_per_task: int, seed: int, size
 
 def collect(out: str | os.PathLike, episodes_per_task: int, *, tasks: Optional[Sequence[int]] = None,
             size: int = DEFAULT_SIZE, seed: int = 0, workers: Optional[int] = None, action_noise: float = 0.0,
-            overwrite: bool = False, arm_noise: float = 0.0) -> dict[str, Any]:
+            overwrite: bool = False, arm_start_noise: float = 0.0) -> dict[str, Any]:
     """Collect and write the dataset under ``out``; returns per-task ``{"episodes", "steps", "noops_dropped",
-    "seconds"}`` (``seconds``: rollout time summed over workers) and the wall ``minutes``. ``arm_noise``: each
-    demonstration starts the arm at its rest pose plus N(0, ``arm_noise``) radians per joint, as the benchmark's
+    "seconds"}`` (``seconds``: rollout time summed over workers) and the wall ``minutes``. ``arm_start_noise``: each
+    demonstration starts the arm at its rest pose plus N(0, ``arm_start_noise``) radians per joint, as the benchmark's
     stored initial states do at :data:`~prismatic.eval.libero.experts.ARM_START_NOISE` (0: always the rest pose)."""
     from prismatic.eval.libero.dataset import write_dataset
     from prismatic.eval.libero.suites import LiberoSuite
@@ -184,8 +184,8 @@ def collect(out: str | os.PathLike, episodes_per_task: int, *, tasks: Optional[S
         raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
     if action_noise < 0:
         raise ValueError(f"action_noise is a standard deviation, >= 0; got {action_noise}")
-    if arm_noise < 0:
-        raise ValueError(f"arm_noise is a standard deviation in radians, >= 0; got {arm_noise}")
+    if arm_start_noise < 0:
+        raise ValueError(f"arm_start_noise is a standard deviation in radians, >= 0; got {arm_start_noise}")
     n_tasks = LiberoSuite(SUITE).n_tasks
     tasks = list(range(n_tasks)) if tasks is None else list(tasks)
     bad = [t for t in tasks if not 0 <= t < n_tasks]
@@ -199,7 +199,7 @@ def collect(out: str | os.PathLike, episodes_per_task: int, *, tasks: Optional[S
 
     def episodes() -> Iterator[dict[str, Any]]:
         for task_index, episode, seconds in demonstrations(tasks, episodes_per_task, seed, size, workers,
-                                                            action_noise, arm_noise=arm_noise):
+                                                            action_noise, arm_start_noise=arm_start_noise):
             s = stats[task_index]
             s["episodes"] += 1
             s["steps"] += len(episode["steps"]["action"])
@@ -215,5 +215,5 @@ def collect(out: str | os.PathLike, episodes_per_task: int, *, tasks: Optional[S
         print(f"task {t}: {s['episodes']} episodes, {s['steps']} steps, {s['noops_dropped']} no-ops dropped")
     print(f"wrote {path} in {minutes:.1f} min")
     return {"tasks": {str(t): s for t, s in stats.items()}, "minutes": minutes, "path": str(path),
-            "workers": workers, "size": size, "seed": seed, "action_noise": action_noise, "arm_noise": arm_noise,
+            "workers": workers, "size": size, "seed": seed, "action_noise": action_noise, "arm_start_noise": arm_start_noise,
             "episodes_per_task": episodes_per_task}

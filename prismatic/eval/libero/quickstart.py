@@ -111,7 +111,7 @@ def collect_once(data_dir: Path, tasks: list[int], args: argparse.Namespace) -> 
     print(f"[1/4] collecting {args.episodes_per_task} expert demonstrations per task ({len(tasks)} tasks)")
     stats = collect(data_dir, args.episodes_per_task, tasks=tasks, size=args.size, seed=args.seed,
                     workers=args.workers, action_noise=args.action_noise, overwrite=True,
-                    arm_noise=args.arm_start_noise)
+                    arm_start_noise=args.arm_start_noise)
     write_json_atomic(record, {"settings": wanted, "collection": stats})  # last: only a finished one is reused
     return stats["minutes"]
 
