@@ -243,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     write_json_atomic(out / f"results_{args.split}.json", results)
     print()
     print(table)
-    misses = {k: format_misses(e) for k, e in vla["tasks"].items() if format_misses(e)}
+    misses = {k: text for k, e in vla["tasks"].items() if (text := format_misses(e))}
     if misses:
         print("\nthe tiny VLA's misses, by the object each moved most ('nothing': none moved 2 cm):")
         print("\n".join(f"  task {k}: {text}" for k, text in misses.items()))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections import Counter
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -103,11 +104,8 @@ def summarize(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
                 "seconds": sum(r["seconds"] for r in rows)}
 
     def misses(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
-        failed = [r for r in rows if not r["success"] and "moved" in r]
-        counts: dict[str, int] = {}
-        for r in failed:
-            counts[moved_most(r)] = counts.get(moved_most(r), 0) + 1
-        return {"misses_moved_most": dict(sorted(counts.items(), key=lambda kv: -kv[1]))} if failed else {}
+        counts = Counter(moved_most(r) for r in rows if not r["success"] and "moved" in r)
+        return {"misses_moved_most": dict(counts.most_common())} if counts else {}
 
     tasks = {str(k): {"instruction": rows[0].get("instruction", ""), **entry(rows), **misses(rows)}
              for k, rows in sorted(by_task.items())}
